@@ -339,6 +339,9 @@ class SineTrajectory:
         for name in ("amplitude", "omega", "phase"):
             if len(getattr(self, name)) != n:
                 raise ValueError(f"{name} must have {n} entries, got {getattr(self, name)!r}")
+        # Cached arrays (this is evaluated at every integrator stage).
+        for name in ("offset", "amplitude", "omega", "phase"):
+            object.__setattr__(self, "_" + name, np.asarray(getattr(self, name), dtype=float))
 
     @property
     def size(self) -> int:
@@ -346,13 +349,17 @@ class SineTrajectory:
 
     def derivatives(self, t: float, order: int = 3) -> np.ndarray:
         """Stacked (y, y', ..., y^(order)) at time t, shape ((order+1)*n,)."""
-        off, amp = np.asarray(self.offset), np.asarray(self.amplitude)
-        w, ph = np.asarray(self.omega), np.asarray(self.phase)
-        out = []
-        for k in range(order + 1):
-            val = amp * w**k * np.sin(w * t + ph + k * math.pi / 2)
-            out.append(val + (off if k == 0 else 0.0))
-        return np.concatenate(out)
+        w = self._omega
+        arg = w * t + self._phase
+        sn, cs = self._amplitude * np.sin(arg), self._amplitude * np.cos(arg)
+        # d^k/dt^k sin(u) cycles sin, cos, -sin, -cos.
+        out = np.empty((order + 1, w.size))
+        out[0] = sn + self._offset
+        wk = np.ones_like(w)
+        for k in range(1, order + 1):
+            wk = wk * w
+            out[k] = (cs, -sn, -cs, sn)[(k - 1) % 4] * wk
+        return out.ravel()
 
 
 def paper_multi_input_trajectory() -> SineTrajectory:
@@ -385,16 +392,16 @@ def multi_input_law(z, qd_stack, a_hat, lam, Kd, Gamma, phi=0.0):
 
     s = qdot - qdot_r with qdot_r = qdot_d - lam q_tilde (the paper prints q_d for
     qdot_d); qdd_r = qdd_d - lam (qdot - qdot_d); tau = Y(qdd_r, qdot, q) a_hat - Kd s;
-    a_hat_dot = -Gamma Y^T s_Delta (s_Delta = s when phi = 0).
+    a_hat_dot = -Gamma Y^T s_Delta (s_Delta = s when phi = 0). Kd and Gamma are
+    matrices (diagonal in the paper).
     """
     q, qdot = z[:3], z[3:6]
-    q_d, qdot_d, qdd_d = qd_stack[0:3], qd_stack[3:6], qd_stack[6:9]
-    qt = q - q_d
-    s = qdot - qdot_d + lam * qt
-    qdd_r = qdd_d - lam * (qdot - qdot_d)
+    ed = qdot - qd_stack[3:6]
+    s = ed + lam * (q - qd_stack[0:3])
+    qdd_r = qd_stack[6:9] - lam * ed
     Y = regressor(qdd_r, qdot, q)
     tau = Y @ a_hat - Kd @ s
-    a_hat_dot = -Gamma @ (Y.T @ s_delta(s, phi))
+    a_hat_dot = -(Gamma @ (Y.T @ (s_delta(s, phi) if phi > 0 else s)))
     return tau, a_hat_dot, s
 
 

@@ -89,7 +89,7 @@ def trilaterate(pivots, legs):
     return tip, ok
 
 
-def trilaterate_thesis(pivots, legs, root: int = -1):
+def trilaterate_thesis(pivots, legs):
     """Tip from pivots and legs exactly as thesis eqs (12)-(22) / Appendix B-1.
 
     Heights are taken relative to pivot a (as Appendix B does: z_a = 0). The
@@ -98,8 +98,8 @@ def trilaterate_thesis(pivots, legs, root: int = -1):
     2AB - 2 y_a (the code's form; the text prints +2 y_i).
     Divides by the height differences z_b - z_a and z_c - z_a: singular when
     two pivots are level, badly conditioned near it (the machine's centre).
-    ``root`` chooses the sign of the square root in eq (22) (-1: the code's Y2,
-    the physical branch for this machine).
+    Of the two roots of eq (22) the one with the tip below the pivots is taken
+    (the thesis's code chooses with a hand-set flag ``p``).
     """
     P = np.asarray(pivots, dtype=float)
     l = np.asarray(legs, dtype=float)
@@ -122,9 +122,13 @@ def trilaterate_thesis(pivots, legs, root: int = -1):
         k = 1 + B**2 + D**2
         v = 2 * D * F + 2 * x1 * B - 2 * A * B - 2 * y1
         m = A**2 + F**2 - 2 * x1 * A - c1
-        y = (-v + root * np.sqrt(v * v - 4 * k * m)) / (2 * k)
-    x = A - B * y
+        sq = np.sqrt(v * v - 4 * k * m)
+        y = np.stack([(-v + sq) / (2 * k), (-v - sq) / (2 * k)])
     z = F + D * y + z1
+    pick = np.argmin(np.where(np.isfinite(z), z, np.inf), axis=0)  # the root below
+    cols = np.arange(y.shape[1])
+    y, z = y[pick, cols], z[pick, cols]
+    x = A - B * y
     return np.column_stack([x, y, z])
 
 
@@ -219,15 +223,18 @@ def _reference_orientation(machine: Machine):
     return R
 
 
-def _solve3(J, F):
-    """Solve J x = F for batched 3x3 J given as nested lists of (N,) arrays (Cramer)."""
-    (a, b, c), (d, e, f), (g, h, i) = J
-    A, B, C = e * i - f * h, f * g - d * i, d * h - e * g
-    det = a * A + b * B + c * C
+def _solve_cyclic3(J, F):
+    """Solve J x = F for batched cyclic-sparse 3x3 J = [[a,b,0],[0,e,f],[g,0,i]].
+
+    Both Newton systems here have this pattern (equation p couples unknowns p
+    and p+1). J is given as (a, b, e, f, g, i), each an (N,) array.
+    """
+    a, b, e, f, g, i = J
     f0, f1, f2 = F
-    x0 = (f0 * A + f1 * (c * h - b * i) + f2 * (b * f - c * e)) / det
-    x1 = (f0 * B + f1 * (a * i - c * g) + f2 * (c * d - a * f)) / det
-    x2 = (f0 * C + f1 * (b * g - a * h) + f2 * (a * e - b * d)) / det
+    det = a * e * i + b * f * g
+    x0 = (e * i * f0 - b * i * f1 + b * f * f2) / det
+    x1 = (f * g * f0 + a * i * f1 - a * f * f2) / det
+    x2 = (-e * g * f0 + b * g * f1 + a * e * f2) / det
     return x0, x1, x2
 
 
@@ -244,7 +251,7 @@ def _solve_legs(machine: Machine, P, iters: int = 40, tol: float = 1e-14):
         diff = P[:, i] - P[:, j]
         D2[p] = _dot(diff, diff)
     l = np.empty((3, n))
-    l[:] = np.sqrt(D2 / (2 - 2 * c[:, None])).mean(axis=0)[None]
+    l[:] = np.sqrt(D2 / (2 - 2 * c[:, None])).mean(axis=0)[None]  # equal legs
     active = np.arange(n)  # indices into the full batch of the working set
     la, lb, lc = l[0].copy(), l[1].copy(), l[2].copy()
     d2 = D2
@@ -252,11 +259,9 @@ def _solve_legs(machine: Machine, P, iters: int = 40, tol: float = 1e-14):
         F = (la * la + lb * lb - 2 * c[0] * la * lb - d2[0],
              lb * lb + lc * lc - 2 * c[1] * lb * lc - d2[1],
              lc * lc + la * la - 2 * c[2] * lc * la - d2[2])
-        zero = np.zeros_like(la)
-        J = ((2 * (la - c[0] * lb), 2 * (lb - c[0] * la), zero),
-             (zero, 2 * (lb - c[1] * lc), 2 * (lc - c[1] * lb)),
-             (2 * (la - c[2] * lc), zero, 2 * (lc - c[2] * la)))
-        s0, s1, s2 = _solve3(J, F)
+        J = (2 * (la - c[0] * lb), 2 * (lb - c[0] * la), 2 * (lb - c[1] * lc), 2 * (lc - c[1] * lb),
+             2 * (la - c[2] * lc), 2 * (lc - c[2] * la))
+        s0, s1, s2 = _solve_cyclic3(J, F)
         la, lb, lc = la - s0, lb - s1, lc - s2
         done = np.maximum(np.maximum(np.abs(s0), np.abs(s1)), np.abs(s2)) < tol
         if done.all():
@@ -274,15 +279,19 @@ def _solve_legs(machine: Machine, P, iters: int = 40, tol: float = 1e-14):
     return l, ok
 
 
-def _tilt_swing(machine: Machine, R):
-    U = machine.beam_directions_body()
-    axis_body = np.array([0.0, 0.0, 1.0])  # tetrahedron axis (probe axis, reversed)
-    axis = R @ axis_body
-    tilt = np.arccos(np.clip(axis[:, 2], -1.0, 1.0))
+def _tilt_swing(machine: Machine, R, beams=None):
+    """Probe tilt from vertical [rad] and joint swing from the reference pose [rad].
+
+    The probe axis is the tetrahedron's z axis (third column of R). The swing of
+    joint i is the angle between beam i now and at the reference pose.
+    """
+    tilt = np.arccos(np.clip(R[:, 2, 2], -1.0, 1.0))
     Rref = _reference_orientation(machine)
-    a_now = np.einsum("nij,kj->nki", R, U)
-    a_ref = U @ Rref.T
-    swing = np.arccos(np.clip(_dot(a_now, a_ref[None]), -1.0, 1.0))
+    a_ref = machine.beam_directions_body() @ Rref.T  # rows
+    if beams is None:
+        beams = np.einsum("nij,kj->nki", R, machine.beam_directions_body())
+    cosang = beams[:, :, 0] * a_ref[:, 0] + beams[:, :, 1] * a_ref[:, 1] + beams[:, :, 2] * a_ref[:, 2]
+    swing = np.arccos(np.clip(cosang, -1.0, 1.0))
     return tilt, swing
 
 
@@ -292,10 +301,11 @@ def forward(machine: Machine, z) -> Pose:
     P = pivot_points(machine, z)
     legs, ok = _solve_legs(machine, P)
     tip, ok_t = trilaterate(P, legs)
-    R = _orientation(machine, tip, P, legs)
+    beams = (P - tip[:, None, :]) / legs[..., None]  # rows a_i = R u_i
+    R = np.einsum("nji,jk->nik", beams, np.linalg.inv(machine.beam_directions_body().T))
     # Branch check: tip below all pivots (the machine's assembly mode).
     ok = ok & ok_t & np.all(tip[:, None, 2] < P[:, :, 2], axis=1)
-    tilt, swing = _tilt_swing(machine, R)
+    tilt, swing = _tilt_swing(machine, R, beams)
     return Pose(z=z, tip=tip, R=R, legs=legs, pivots=P, laser=legs - machine.d[None],
                 tilt=tilt, swing=swing, converged=ok)
 
@@ -340,11 +350,10 @@ def inverse(machine: Machine, tip, iters: int = 40, tol: float = 1e-13) -> Pose:
             F.append(ci * cj * E11[p] + ci * sj * e12 + si * cj * e21 + si * sj * e22 - c[p])
             dFi.append(-si * cj * E11[p] - si * sj * e12 + ci * cj * e21 + ci * sj * e22)
             dFj.append(-ci * sj * E11[p] + ci * cj * e12 - si * sj * e21 + si * cj * e22)
-        zero = np.zeros_like(F[0])
-        J = ((dFi[0], dFj[0], zero), (zero, dFi[1], dFj[1]), (dFj[2], zero, dFi[2]))
+        J = (dFi[0], dFj[0], dFi[1], dFj[1], dFj[2], dFi[2])
         # Damped: a step of at most 0.2 rad keeps Newton on the branch it starts on.
-        s = [np.clip(sk, -0.2, 0.2) for sk in _solve3(J, F)]
-        smax = np.zeros_like(zero)
+        s = [np.clip(sk, -0.2, 0.2) for sk in _solve_cyclic3(J, F)]
+        smax = np.zeros_like(F[0])
         for k in range(3):
             psi[k, active] = ps[k] - s[k]
             smax = np.maximum(smax, np.abs(s[k]))
@@ -362,7 +371,7 @@ def inverse(machine: Machine, tip, iters: int = 40, tol: float = 1e-13) -> Pose:
     res = np.stack([_dot(a[:, i], a[:, j]) - c[p] for p, (i, j) in enumerate(PAIRS)], axis=1)
     ok = (np.all(np.isfinite(z), axis=1) & np.all((psi > 0) & (psi < np.pi), axis=1)
           & (np.abs(res).max(axis=1) < 1e-12))
-    tilt, swing = _tilt_swing(machine, R)
+    tilt, swing = _tilt_swing(machine, R, a)
     return Pose(z=z, tip=T.copy(), R=R, legs=legs, pivots=P, laser=legs - machine.d[None],
                 tilt=tilt, swing=swing, converged=ok)
 

@@ -10,9 +10,9 @@ description: >-
 # Vertical pivot lines at 60/180/300 deg azimuth on the circle of radius
 # 0.2650 m (the prototype's mean distance of its lines from their centroid).
 pivot_lines:
-  - {g: 0.1325000, h: 0.0, m: 0.2294967, n: 0.0}     # a at 60 deg
+  - {g: 0.1325000, h: 0.0, m: 0.2294967320, n: 0.0}     # a at 60 deg
   - {g: -0.2650000, h: 0.0, m: 0.0, n: 0.0}          # b at 180 deg
-  - {g: 0.1325000, h: 0.0, m: -0.2294967, n: 0.0}    # c at 300 deg
+  - {g: 0.1325000, h: 0.0, m: -0.2294967320, n: 0.0}    # c at 300 deg
 # Equal beam angles: the mean of Table 4, 68.643 deg (design intent: equal).
 beta_ab: 1.1980464
 beta_bc: 1.1980464

@@ -438,3 +438,33 @@ def tip_sensitivity_to_legs(pose: Pose) -> np.ndarray:
     A = (pose.pivots - pose.tip[:, None, :]) / pose.legs[..., None]
     Ainv, _ = _inv3(A)
     return -Ainv
+
+
+def tip_sensitivity_sequential(machine: Machine, pose: Pose, stationary: int = 0) -> np.ndarray:
+    """d tip / d legs (N,3,3) when the moved pivots' heights come from the law of cosines.
+
+    The sequential estimator (thesis eqs 4-9) fixes pivot k's height and gets
+    z_j from |P_j(z_j) - P_k|^2 = l_k^2 + l_j^2 - 2 l_k l_j cos b_kj.
+    Implicitly: dz_j = [(l_k - l_j c) dl_k + (l_j - l_k c) dl_j] / ((P_j - P_k) . H_j).
+    The tip then moves by A^-1 (diag(a_i . H_i) dz - dl) (a_i unit tip->pivot),
+    which diverges where (P_j - P_k) . H_j -> 0 (the two roots merge).
+    """
+    P, l = pose.pivots, pose.legs
+    H = machine.H
+    n = P.shape[0]
+    cos_pair = np.empty((3, 3))
+    for p, (i, j) in enumerate(PAIRS):
+        cos_pair[i, j] = cos_pair[j, i] = machine.cos_beta[p]
+    k = stationary
+    dzdl = np.zeros((n, 3, 3))
+    for j in range(3):
+        if j == k:
+            continue
+        den = _dot(P[:, j] - P[:, k], H[j][None])
+        dzdl[:, j, k] = (l[:, k] - l[:, j] * cos_pair[k, j]) / den
+        dzdl[:, j, j] = (l[:, j] - l[:, k] * cos_pair[k, j]) / den
+    A = (P - pose.tip[:, None, :]) / l[..., None]
+    aH = np.einsum("nij,ij->ni", A, H)
+    Ainv, _ = _inv3(A)
+    inner = aH[:, :, None] * dzdl - np.eye(3)[None]
+    return np.einsum("nij,njk->nik", Ainv, inner)

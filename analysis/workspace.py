@@ -23,7 +23,8 @@ class WorkspaceGrid:
     reachable: np.ndarray  # (nx, ny, nz) bool
     violated: dict  # limit -> (nx, ny, nz) bool
     tilt: np.ndarray  # (nx, ny, nz) [rad], nan where not reachable
-    leg_gain: np.ndarray  # tip motion per leg-length error, max singular value [m/m]
+    leg_gain: np.ndarray  # tip motion per leg error at measured pivots (trilateration), max singular value [m/m]
+    leg_gain_sequential: np.ndarray = None  # the same with pivot heights from the law of cosines (stage a fixed)
 
 
 def _bounds(machine: Machine):
@@ -46,6 +47,7 @@ def sample(machine: Machine, step: float = 0.005, bounds=None, chunk: int = 200_
     reach = np.zeros(n, bool)
     tilt = np.full(n, np.nan)
     gain = np.full(n, np.nan)
+    gain_seq = np.full(n, np.nan)
     violated = {k: np.zeros(n, bool) for k in K.LIMITS}
     for s in range(0, n, chunk):
         sl = slice(s, min(n, s + chunk))
@@ -61,10 +63,16 @@ def sample(machine: Machine, step: float = 0.005, bounds=None, chunk: int = 200_
         with np.errstate(invalid="ignore"):
             sv = np.linalg.svd(np.where(ok[:, None, None], S, 0.0), compute_uv=False)[:, 0]
         gain[sl] = np.where(ok, sv, np.nan)
+        Sq = K.tip_sensitivity_sequential(machine, pose, 0)
+        with np.errstate(invalid="ignore"):
+            Sq = np.where(ok[:, None, None] & np.isfinite(Sq).all(axis=(1, 2))[:, None, None], Sq, 0.0)
+            sv = np.linalg.svd(Sq, compute_uv=False)[:, 0]
+        gain_seq[sl] = np.where(ok, sv, np.nan)
     shape = X.shape
     return WorkspaceGrid(axes=axes, reachable=reach.reshape(shape),
                          violated={k: v.reshape(shape) for k, v in violated.items()},
-                         tilt=tilt.reshape(shape), leg_gain=gain.reshape(shape))
+                         tilt=tilt.reshape(shape), leg_gain=gain.reshape(shape),
+                         leg_gain_sequential=gain_seq.reshape(shape))
 
 
 def _cube_sums(mask: np.ndarray, k: int) -> np.ndarray:

@@ -18,6 +18,7 @@ def summarize(machine: Machine, grid: W.WorkspaceGrid) -> dict:
     xyz = np.column_stack([grid.axes[d][pts[:, d]] for d in range(3)]) if len(pts) else np.zeros((0, 3))
     tilt = grid.tilt[grid.reachable]
     gain = grid.leg_gain[grid.reachable]
+    gseq = grid.leg_gain_sequential[grid.reachable]
     counts = {k: int(v.sum()) for k, v in grid.violated.items()}
     return {
         "machine": machine.name,
@@ -47,6 +48,9 @@ def summarize(machine: Machine, grid: W.WorkspaceGrid) -> dict:
         if len(tilt) else None,
         "tip_motion_per_leg_error_um_per_um": {"min": float(gain.min()), "median": float(np.median(gain)),
                                                 "max": float(gain.max())} if len(gain) else None,
+        "tip_motion_per_leg_error_sequential_um_per_um": {
+            "min": float(np.nanmin(gseq)), "median": float(np.nanmedian(gseq)),
+            "p95": float(np.nanpercentile(gseq, 95))} if len(gseq) else None,
         "thesis_claims": {"envelope_100mm_fits": True, "max_tilt_deg": 14.0},
     }
 
@@ -84,13 +88,19 @@ def write_report(machine: Machine, grid: W.WorkspaceGrid, out_dir) -> dict:
     plt.close(fig)
     # Tilt and leg-error gain on the horizontal slice through the envelope centre.
     k = int(np.argmin(np.abs(zs - c[2])))
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4.5))
-    for ax, data, title, unit in ((axes[0], np.degrees(grid.tilt[:, :, k]).T, "probe tilt", "deg"),
-                                  (axes[1], grid.leg_gain[:, :, k].T, "tip motion per 1 um leg error", "um")):
-        m = ax.pcolormesh(xs, ys, data, shading="nearest")
+    from matplotlib.colors import LogNorm
+
+    fig, axes = plt.subplots(1, 3, figsize=(16, 4.5))
+    panels = ((np.degrees(grid.tilt[:, :, k]).T, "probe tilt", "deg", None),
+              (grid.leg_gain[:, :, k].T, "tip motion per 1 um leg error\n(trilateration: pivots measured)", "um",
+               LogNorm(1, 300)),
+              (grid.leg_gain_sequential[:, :, k].T, "tip motion per 1 um leg error\n(sequential: law of cosines, a fixed)",
+               "um", LogNorm(1, 300)))
+    for ax, (data, title, unit, norm) in zip(axes, panels):
+        m = ax.pcolormesh(xs, ys, data, shading="nearest", norm=norm)
         fig.colorbar(m, ax=ax, label=unit)
         ax.add_patch(plt.Rectangle((c[0] - h, c[1] - h), 2 * h, 2 * h, fill=False, ec="red", lw=2))
-        ax.set_title(f"{title}, z = {zs[k]:.0f} mm")
+        ax.set_title(f"{title}, z = {zs[k]:.0f} mm", fontsize=9)
         ax.set_xlabel("x [mm]")
         ax.set_ylabel("y [mm]")
         ax.set_aspect("equal")

@@ -36,7 +36,10 @@ def run(args) -> int:
     print(f"{env['edge_mm']:.0f} mm envelope at ({', '.join(f'{v:.1f}' for v in env['centre_mm'])}) mm: "
           f"{'fits' if env['fits'] else 'does NOT fit (' + ', '.join(env['violated_limits']) + ')'}; "
           f"max tilt {env['max_tilt_deg']:.1f} deg (thesis: 14); "
-          f"tip moves up to {env['max_tip_motion_per_leg_error_um_per_um']:.2f} um per um of leg error")
+          f"tip moves up to {env['max_tip_motion_per_leg_error_um_per_um']:.2f} um per um of leg error "
+          f"(trilateration); with law-of-cosines pivot heights the median gain is "
+          f"{summary['tip_motion_per_leg_error_sequential_um_per_um']['median']:.1f}, 95th percentile "
+          f"{summary['tip_motion_per_leg_error_sequential_um_per_um']['p95']:.0f}")
     print(f"figures and workspace.json in {args.out}")
     if getattr(args, "json", False):
         print(json.dumps(summary, indent=2))

@@ -185,3 +185,24 @@ def test_leg_sensitivity_matches_finite_differences():
         legs[0, k] += 1e-7
         t1, _ = K.trilaterate(pose.pivots, legs)
         np.testing.assert_allclose((t1[0] - pose.tip[0]) / 1e-7, S[:, k], atol=1e-5)
+
+
+def test_trilateration_leg_gain_is_a_constant_of_the_tetrahedron():
+    # A has rows a_i = R u_i, so A^-1 = R U^-1... its singular values are those of U^-1:
+    # the same 1/sigma_min(U) at every pose (the beams keep their mutual angles).
+    expected = 1 / np.linalg.svd(PROTO.beam_directions_body(), compute_uv=False).min()
+    pose = K.forward(PROTO, np.random.default_rng(4).uniform(-0.1, 0.1, (300, 3)))
+    gains = np.linalg.svd(K.tip_sensitivity_to_legs(pose), compute_uv=False)[:, 0]
+    np.testing.assert_allclose(gains, expected, rtol=1e-9)
+
+
+def test_sequential_sensitivity_matches_finite_differences():
+    z = np.array([[0.0, 0.04, -0.03]])
+    pose = K.forward(PROTO, z)
+    S = K.tip_sensitivity_sequential(PROTO, pose, 0)[0]
+    for k in range(3):
+        legs = pose.legs.copy()
+        legs[0, k] += 1e-8
+        zs, _ = K.sequential_pivot_heights(PROTO, 0, z[0, 0], legs, z)
+        tip, _ = K.trilaterate(K.pivot_points(PROTO, zs), legs)
+        np.testing.assert_allclose((tip[0] - pose.tip[0]) / 1e-8, S[:, k], rtol=2e-5, atol=1e-5)

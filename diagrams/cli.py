@@ -16,6 +16,7 @@ SUBCOMMAND_MODULES = [
     "diagrams.cli_preset",
     "diagrams.cli_kinematics",
     "diagrams.cli_workspace",
+    "diagrams.cli_calibrate",
     "diagrams.cli_uncertainty",
     "diagrams.cli_simulate",
     "diagrams.cli_hardware",

@@ -28,6 +28,20 @@ eqs (4)-(5), and H = diag(M + m, I_CM, m_a) of eq (3). I_CM = M L^2/12 + M (L/2 
 + m (l_a - y_G)^2 (uniform slender beam plus point carriage, parallel-axis theorem).
 The third line of eq (1), m_a x3'' = tau3 - (M+m) x'' - c x3', is the sum of the three
 lines of eq (3) with tau1 = 0 and differs from (3) when tau1 != 0; we use (3)-(5).
+
+Other places where the text is garbled or wrong, and what is used instead
+-------------------------------------------------------------------------
+* Section IV.A prints qdot_r = q_d - lam q_tilde; it must be qdot_d - lam q_tilde
+  (otherwise s != qdot - qdot_r).
+* Section IV.B: "|x_tilde| <= phi/lam^(n-1)" is Slotine-Li's bound for
+  s = (d/dt + lam)^(n-1) x_tilde; here s = q_tilde' + lam q_tilde (n = 2), so
+  |q_tilde_i| <= phi/lam, and from q_tilde(0) = 0 with |s_i| <= phi at all times.
+* Section IV.C: eqs (22)-(26) write x''_r where x'''_r = x'''_d - 2 lam e'' - lam^2 e'
+  is needed (h s' = h x''' - h x'''_r); eq (24) sums to 3 instead of 5 and eq (25)
+  prints x~_r. Eq (20) has five regressors; the re-derivation (``companion_form``)
+  gives seven, the paper's five being the special case a3 = a7 = 0.
+* The single-input law needs x'' as a measured signal (the paper's "states x, x', x''");
+  it is supplied by an accelerometer model on the plant side.
 """
 from __future__ import annotations
 
@@ -221,12 +235,6 @@ def state_space(params: CmmDriveParams) -> tuple[np.ndarray, np.ndarray, np.ndar
     return A, B, B.copy(), Cx
 
 
-def plant_qdd(params_or_mats, q, qd, tau, d) -> np.ndarray:
-    """q'' = H^-1 (tau + d - C qd - K q) (eq (6)), m/s^2 and rad/s^2."""
-    H, C, K = params_or_mats if isinstance(params_or_mats, tuple) else params_or_mats.matrices()
-    return np.linalg.solve(H, np.asarray(tau) + np.asarray(d) - C @ qd - K @ q)
-
-
 def f_to_x_transfer(params: CmmDriveParams) -> tuple[np.ndarray, np.ndarray]:
     """Numerator and denominator (descending powers of s) of x(s)/F(s), closed form.
 
@@ -339,27 +347,30 @@ class SineTrajectory:
         for name in ("amplitude", "omega", "phase"):
             if len(getattr(self, name)) != n:
                 raise ValueError(f"{name} must have {n} entries, got {getattr(self, name)!r}")
-        # Cached arrays (this is evaluated at every integrator stage).
-        for name in ("offset", "amplitude", "omega", "phase"):
-            object.__setattr__(self, "_" + name, np.asarray(getattr(self, name), dtype=float))
+        # Cached flat tables per derivative order (evaluated at every integrator stage):
+        # d^k/dt^k [A sin(w t + p)] = A w^k sin(w t + p + k pi/2).
+        object.__setattr__(self, "_tables", {})
 
     @property
     def size(self) -> int:
         return len(self.offset)
 
+    def _table(self, order: int):
+        tab = self._tables.get(order)
+        if tab is None:
+            k = np.repeat(np.arange(order + 1), self.size)
+            w = np.tile(np.asarray(self.omega, dtype=float), order + 1)
+            amp = np.tile(np.asarray(self.amplitude, dtype=float), order + 1) * w**k
+            ph = np.tile(np.asarray(self.phase, dtype=float), order + 1) + k * (math.pi / 2)
+            off = np.zeros((order + 1) * self.size)
+            off[:self.size] = self.offset
+            tab = self._tables[order] = (w, ph, amp, off)
+        return tab
+
     def derivatives(self, t: float, order: int = 3) -> np.ndarray:
         """Stacked (y, y', ..., y^(order)) at time t, shape ((order+1)*n,)."""
-        w = self._omega
-        arg = w * t + self._phase
-        sn, cs = self._amplitude * np.sin(arg), self._amplitude * np.cos(arg)
-        # d^k/dt^k sin(u) cycles sin, cos, -sin, -cos.
-        out = np.empty((order + 1, w.size))
-        out[0] = sn + self._offset
-        wk = np.ones_like(w)
-        for k in range(1, order + 1):
-            wk = wk * w
-            out[k] = (cs, -sn, -cs, sn)[(k - 1) % 4] * wk
-        return out.ravel()
+        w, ph, amp, off = self._table(order)
+        return amp * np.sin(w * t + ph) + off
 
 
 def paper_multi_input_trajectory() -> SineTrajectory:

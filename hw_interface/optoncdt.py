@@ -1,0 +1,384 @@
+"""optoNCDT 1302 digital output: two-byte stream decoder and the `LaserSensor`/`LaserArray` driver.
+
+Wire format (DEVICES.md): each value is a 14-bit word sent as two bytes, high byte first.
+High byte = flag bit 1 then D13..D7; low byte = flag bit 0 then D6..D0 (2099 -> 0x90 0x33).
+A value is a high byte immediately followed by a low byte; every other byte (a low byte
+without its high byte, a high byte followed by another high byte) is discarded and
+counted, so an isolated lost byte costs one value and is never silent. Limits of the
+format (no checksum, tested and documented): losing two adjacent bytes - the low byte of
+one value and the high byte of the next - leaves a valid-looking pair that mixes the two
+samples (off by a multiple of 128 counts when the high bits differ); a corrupted byte
+that keeps its flag bit changes a value. Neither can be detected by any reader.
+
+Values >= 16370 are "no valid measurement" codes, kept as such (`error_code`).
+Conversion: x_mm = (digital * 1.02 / 16368 - 0.01) * MR, x measured from the start of the
+measuring range (digital 161 = start, 8184 = mid, 16207 = end).
+
+Driver: construct (no I/O), `open(timeout)`, `latest()`, `close()`. A background thread
+reads the port and keeps the latest sample, its receipt time (time.monotonic()) and a
+sample counter; a stream without bytes for more than `stale_after_s` is flagged stale.
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import numpy as np
+
+ERROR_THRESHOLD = 16370  # values >= this are not measurements
+MAX_DIGITAL = (1 << 14) - 1
+ERROR_NAMES: dict[int, str] = {
+    16370: "no object",
+    16372: "too close",
+    16374: "too far",
+    16376: "cannot evaluate",
+    16378: "laser off",
+    16380: "trigger too fast",
+}
+
+
+def error_name(code: int) -> str:
+    """Name of an error value (>= 16370)."""
+    return ERROR_NAMES.get(int(code), f"no valid measurement (code {int(code)})")
+
+
+def encode_values(values) -> bytes:
+    """Encode 14-bit values (array-like of ints in 0..16383) as the two-byte stream."""
+    v = np.asarray(values, dtype=np.int64).ravel()
+    if v.size and (v.min() < 0 or v.max() > MAX_DIGITAL):
+        raise ValueError("optoNCDT values must be in 0..16383")
+    out = np.empty(2 * v.size, dtype=np.uint8)
+    out[0::2] = 0x80 | (v >> 7)
+    out[1::2] = v & 0x7F
+    return out.tobytes()
+
+
+def decode_pairs(buf: np.ndarray) -> tuple[np.ndarray, int, int]:
+    """Decode a uint8 array. Returns (values, discarded_bytes, carry) where `carry` is 1 if
+    the last byte is a high byte that may pair with the next chunk (it is not counted)."""
+    n = buf.size
+    if n == 0:
+        return np.empty(0, dtype=np.int32), 0, 0
+    high = buf >= 0x80
+    starts = np.flatnonzero(high[:-1] & ~high[1:])
+    hi = buf[starts].astype(np.int32)
+    lo = buf[starts + 1].astype(np.int32)
+    values = ((hi & 0x7F) << 7) | lo
+    carry = 1 if high[-1] else 0
+    return values, n - 2 * starts.size - carry, carry
+
+
+@dataclass
+class DecodedChunk:
+    values: np.ndarray  # int32 digital values (errors included)
+    discarded: int  # bytes dropped while resynchronising
+    discarded_bytes: bytes  # up to the first 16 of them, for messages
+
+
+class OptoNcdtDecoder:
+    """Stateful stream decoder; `feed(chunk)` handles values split across reads."""
+
+    def __init__(self) -> None:
+        self._carry = b""
+        self.values_out = 0
+        self.discarded = 0
+
+    def feed(self, chunk: bytes | bytearray | memoryview) -> DecodedChunk:
+        data = self._carry + bytes(chunk)
+        buf = np.frombuffer(data, dtype=np.uint8)
+        values, discarded, carry = decode_pairs(buf)
+        self._carry = data[-1:] if carry else b""
+        sample = b""
+        if discarded:
+            used = np.zeros(buf.size, dtype=bool)
+            high = buf >= 0x80
+            starts = np.flatnonzero(high[:-1] & ~high[1:])
+            used[starts] = True
+            used[starts + 1] = True
+            if carry:
+                used[-1] = True
+            sample = buf[~used][:16].tobytes()
+        self.values_out += values.size
+        self.discarded += discarded
+        return DecodedChunk(values, discarded, sample)
+
+    def reset(self) -> None:
+        self._carry = b""
+
+
+@dataclass(frozen=True)
+class LaserConversion:
+    """digital -> distance: x = (digital * scale / full_scale - offset) * measuring_range (m)."""
+
+    measuring_range_m: float = 0.100  # ILD1302-100 (the thesis's 50 um resolution at 750 Hz)
+    scale: float = 1.02
+    full_scale: float = 16368.0
+    offset: float = 0.01
+
+    def to_distance_m(self, digital) -> np.ndarray:
+        """Vectorised; NaN where digital >= 16370 (error codes)."""
+        d = np.asarray(digital, dtype=np.float64)
+        x = (d * self.scale / self.full_scale - self.offset) * self.measuring_range_m
+        return np.where(d >= ERROR_THRESHOLD, np.nan, x)
+
+    def to_digital(self, distance_m) -> np.ndarray:
+        """Inverse (rounded); distances beyond the codable span give 16372 (too close) / 16374 (too far)."""
+        x = np.asarray(distance_m, dtype=np.float64)
+        d = np.rint((x / self.measuring_range_m + self.offset) * self.full_scale / self.scale)
+        out = np.where(d < 0, 16372, np.where(d > ERROR_THRESHOLD - 1, 16374, d))
+        out = np.where(np.isnan(x), 16370, out)
+        return out.astype(np.int64)
+
+
+def landmarks(conversion: LaserConversion = LaserConversion()) -> dict[str, float]:
+    """Distances (m) of DEVICES.md's landmark values 161 / 8184 / 16207."""
+    x = conversion.to_distance_m([161, 8184, 16207])
+    return {"start": float(x[0]), "mid": float(x[1]), "end": float(x[2])}
+
+
+# --------------------------------------------------------------------------------------
+# Driver
+# --------------------------------------------------------------------------------------
+
+
+class LaserError(Exception):
+    def __init__(self, message: str, *, port: str = "", channel: int | None = None):
+        super().__init__(message)
+        self.port = port
+        self.channel = channel
+
+
+class StaleStream(LaserError):
+    """No bytes from the sensor for longer than `stale_after_s`."""
+
+
+class LaserStreamError(LaserError):
+    """Bytes were discarded while resynchronising (lost or corrupt bytes), or the port failed."""
+
+
+@dataclass
+class LaserConfig:
+    conversion: LaserConversion = field(default_factory=LaserConversion)
+    baudrate: int = 115200  # *unconfirmed* for the 1302 (1402 protocol default), 8N1
+    stale_after_s: float = 0.5
+    read_timeout_s: float = 0.02
+    history: int = 1500  # samples kept for recent() (2 s at 750 Hz)
+
+
+@dataclass(frozen=True)
+class LaserSample:
+    """Latest value of one sensor. `time` is time.monotonic() when it was read (s)."""
+
+    channel: int
+    port: str
+    distance_m: float  # from the start of the measuring range; nan if no valid value
+    digital: int  # raw 14-bit value, -1 before the first sample
+    error_code: int | None  # >= 16370 when the sensor reports no valid measurement
+    error_name: str | None
+    time: float
+    count: int  # values decoded since open (errors included)
+    error_count: int  # of which error codes
+    discarded_bytes: int  # bytes dropped while resynchronising since open
+    age_s: float  # seconds since the last byte arrived (since open if none yet)
+    stale: bool
+    fault: LaserError | None  # StaleStream while stale, else the last stream problem (sticky)
+
+    @property
+    def valid(self) -> bool:
+        return self.error_code is None and self.digital >= 0 and not self.stale
+
+
+class LaserSensor:
+    """One optoNCDT 1302 on one serial port (pyserial URL)."""
+
+    def __init__(self, url: str, config: LaserConfig | None = None, channel: int = 0):
+        self.url = url
+        self.config = config if config is not None else LaserConfig()
+        self.channel = channel
+        self._lock = threading.Lock()
+        self._decoder = OptoNcdtDecoder()
+        self._serial = None
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._digital = -1
+        self._time = math.nan
+        self._count = 0
+        self._errors = 0
+        self._last_byte_time = math.nan
+        self._open_time = math.nan
+        self._fault: LaserError | None = None
+        self._last_bytes = b""
+        self._hist_v = collections.deque(maxlen=self.config.history)
+        self._hist_t = collections.deque(maxlen=self.config.history)
+        self._first = threading.Event()
+
+    @property
+    def is_open(self) -> bool:
+        return self._serial is not None
+
+    def open(self, timeout: float = 2.0) -> None:
+        """Open the port, start the reader and wait for the first value (StaleStream if none)."""
+        import serial
+
+        if self._serial is not None:
+            return
+        try:
+            ser = serial.serial_for_url(self.url, do_not_open=True)
+            ser.baudrate = self.config.baudrate
+            ser.bytesize, ser.parity, ser.stopbits = serial.EIGHTBITS, serial.PARITY_NONE, serial.STOPBITS_ONE
+            ser.timeout = self.config.read_timeout_s
+            ser.open()
+            ser.reset_input_buffer()
+        except (serial.SerialException, OSError, ValueError) as e:
+            raise LaserStreamError(f"cannot open laser port {self.url}: {e}", port=self.url, channel=self.channel) from e
+        self._serial = ser
+        self._decoder.reset()
+        self._open_time = time.monotonic()
+        self._first.clear()
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, name=f"LaserSensor[{self.url}]", daemon=True)
+        self._thread.start()
+        if not self._first.wait(timeout):
+            last = self._last_bytes
+            self.close()
+            raise StaleStream(
+                f"laser channel {self.channel} on {self.url}: no value within {timeout:.3g} s after open; "
+                f"last bytes: {last.hex(' ') if last else 'nothing'}", port=self.url, channel=self.channel)
+
+    def close(self) -> None:
+        self._stop.set()
+        t = self._thread
+        if t is not None and t is not threading.current_thread():
+            t.join(timeout=2.0)
+        self._thread = None
+        ser, self._serial = self._serial, None
+        if ser is not None:
+            try:
+                ser.close()
+            except Exception:
+                pass
+
+    def __enter__(self) -> "LaserSensor":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def clear_faults(self) -> None:
+        with self._lock:
+            self._fault = None
+
+    def _run(self) -> None:
+        ser = self._serial
+        while not self._stop.is_set():
+            try:
+                data = ser.read(max(1, ser.in_waiting))
+                while data and len(data) < 8192:
+                    n = ser.in_waiting
+                    if not n:
+                        break
+                    data += ser.read(n)
+            except Exception as e:
+                if not self._stop.is_set():
+                    with self._lock:
+                        self._fault = LaserStreamError(f"laser channel {self.channel}: read from {self.url} failed: {e}",
+                                                       port=self.url, channel=self.channel)
+                break
+            if not data:
+                continue
+            now = time.monotonic()
+            chunk = self._decoder.feed(data)
+            with self._lock:
+                self._last_byte_time = now
+                self._last_bytes = bytes(data[-8:])
+                if chunk.discarded:
+                    self._fault = LaserStreamError(
+                        f"laser channel {self.channel} on {self.url}: discarded {chunk.discarded} byte(s) "
+                        f"({chunk.discarded_bytes.hex(' ')}) while resynchronising (lost or corrupt bytes)",
+                        port=self.url, channel=self.channel)
+                v = chunk.values
+                if v.size:
+                    self._digital = int(v[-1])
+                    self._time = now
+                    self._count += int(v.size)
+                    self._errors += int(np.count_nonzero(v >= ERROR_THRESHOLD))
+                    self._hist_v.extend(v.tolist())
+                    self._hist_t.extend([now] * int(v.size))
+            if v.size:
+                self._first.set()
+
+    def latest(self) -> LaserSample:
+        """Snapshot of the latest value (non-blocking)."""
+        now = time.monotonic()
+        with self._lock:
+            d = self._digital
+            ref = self._last_byte_time if not math.isnan(self._last_byte_time) else self._open_time
+            age = now - ref if not math.isnan(ref) else math.inf
+            stale = not self.is_open or age > self.config.stale_after_s
+            fault = self._fault
+            if stale:
+                last = self._last_bytes.hex(" ") if self._last_bytes else "nothing"
+                fault = StaleStream(
+                    f"laser channel {self.channel} on {self.url}: no bytes for {age:.2f} s (stale stream); "
+                    f"last bytes: {last}", port=self.url, channel=self.channel)
+            err = d if d >= ERROR_THRESHOLD else None
+            dist = float(self.config.conversion.to_distance_m(d)) if 0 <= d < ERROR_THRESHOLD else math.nan
+            return LaserSample(
+                channel=self.channel, port=self.url, distance_m=dist, digital=d, error_code=err,
+                error_name=error_name(err) if err is not None else None, time=self._time,
+                count=self._count, error_count=self._errors, discarded_bytes=self._decoder.discarded,
+                age_s=age, stale=stale, fault=fault)
+
+    def recent(self, n: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Last `n` (default all kept) values: (receipt times s, digital values)."""
+        with self._lock:
+            t = np.fromiter(self._hist_t, dtype=np.float64)
+            v = np.fromiter(self._hist_v, dtype=np.int64)
+        if n is not None:
+            t, v = t[-n:], v[-n:]
+        return t, v
+
+
+class LaserArray:
+    """Three (or any number of) sensors, one port each; channel i uses urls[i]."""
+
+    def __init__(self, urls: Sequence[str], config: LaserConfig | Sequence[LaserConfig] | None = None):
+        if config is None or isinstance(config, LaserConfig):
+            configs = [config] * len(urls)
+        else:
+            configs = list(config)
+            if len(configs) != len(urls):
+                raise ValueError("one LaserConfig per url")
+        self.sensors = tuple(LaserSensor(u, c, i) for i, (u, c) in enumerate(zip(urls, configs)))
+
+    def open(self, timeout: float = 2.0) -> None:
+        """Open every sensor; on failure close those opened and re-raise."""
+        deadline = time.monotonic() + timeout
+        try:
+            for s in self.sensors:
+                s.open(max(0.05, deadline - time.monotonic()))
+        except BaseException:
+            self.close()
+            raise
+
+    def close(self) -> None:
+        for s in self.sensors:
+            s.close()
+
+    def __enter__(self) -> "LaserArray":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def latest(self) -> tuple[LaserSample, ...]:
+        return tuple(s.latest() for s in self.sensors)
+
+    def distances_m(self) -> np.ndarray:
+        """Latest distances (m); NaN where a sensor has no valid value or is stale."""
+        return np.array([s.distance_m if s.valid else math.nan for s in self.latest()])

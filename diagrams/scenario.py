@@ -73,6 +73,10 @@ class MotorModel:
     scale_error: float = 3e-4  # bound of the lead-screw scale error [-] (= 90 um / 300 mm, the datasheet accuracy)
     per_move_sigma: float = 1.25e-6  # random error added per move [m] (half the 2.5 um repeatability; estimate)
     per_move_bias: float = 0.5e-6  # systematic error per move [m] (estimate; sign per stage is random)
+    # The per-move error is that of a move of at least this length (Ch. 6.2.8 tested
+    # steps of 5-50 mm from rest); a shorter move or a retarget carries it in
+    # proportion to its length, so streaming many tiny commands does not drift.
+    per_move_reference_length: float = 5e-3  # [m]
     moving_mass: float = 0.35  # carriage + joint holder [kg] (estimate; the stage weighs 1.8 kg)
     static_load: list[float] = field(default_factory=list)  # axial load per stage [N] when no plant reports one; [] = from plant.py mass estimates
     # Thrust available falls from the peak (at rest) to the continuous thrust at

@@ -116,6 +116,7 @@ class ZaberStages(LeafSystem):
             self._scale = [0.0] * 3
             self._bias = [0.0] * 3
             self._move_err = np.zeros((3, 4096)).tolist()
+        self._ref_length = float(model.per_move_reference_length)
         self._mass = float(model.moving_mass)
         self._thrust = bool(model.thrust_limit_enabled)
         self._peak, self._cont = float(st.peak_thrust), float(st.continuous_thrust)
@@ -253,7 +254,9 @@ class ZaberStages(LeafSystem):
         p, v = self._settle(x, i, t)
         k = int(x[MOVECOUNT]) % 4096
         x[MOVECOUNT] += 1.0
-        emove = self._bias[i] + self._move_err[i][k] if target != p else 0.0
+        # Per-move error, in proportion to the move's length below the reference length.
+        frac = min(1.0, abs(target - p) / self._ref_length) if self._ref_length > 0 else 1.0
+        emove = (self._bias[i] + self._move_err[i][k]) * frac
         x[i * K + MODE] = 0.0
         self._set_plan(x, i, t, p, v, target, emove)
 

@@ -187,15 +187,17 @@ def test_stall_loses_steps():
 
 
 def test_positioning_error_grows_with_moves_and_distance():
-    # Per-move error (the number of moves): N moves add N * bias.
+    # Per-move error (the number of moves): N full moves add N * bias; a move
+    # shorter than the reference length carries it in proportion (0.5 mm of 5 mm).
     model = MotorModel(scale_error=0.0, per_move_sigma=0.0, per_move_bias=1e-6)
     rig = StageRig(only(stage_positioning_error=True), model)
-    for k in range(8):
-        rig.command([0.0005 * (k + 1), 0.0, 0.0])
-        rig.advance(0.5 * (k + 1))
-    rig.advance(5.0)
+    for k in range(4):
+        rig.command([0.005 * (k + 1), 0.0, 0.0])
+        rig.advance(2.0 * (k + 1))
+    rig.command([0.0205, 0.0, 0.0])
+    rig.advance(12.0)
     err = rig.true()[0] - rig.reported()[0]
-    assert abs(err) == pytest.approx(8e-6, abs=1e-12)
+    assert abs(err) == pytest.approx(4.1e-6, abs=1e-12)
     # Scale error (the distance from home): s (z - z_home), |s| <= accuracy / travel.
     model = MotorModel(per_move_sigma=0.0, per_move_bias=0.0)
     rig = StageRig(only(stage_positioning_error=True), model)

@@ -1,0 +1,177 @@
+"""Tip estimator: stage readings + laser readings -> tip estimate and covariance.
+
+A thin LeafSystem around ``analysis.estimators`` (trilateration, the thesis's
+sequential law-of-cosines estimator, or the fused weighted least squares). It
+keeps a moving window of the last ``n_average`` laser samples taken at rest
+(the window restarts whenever the stage readings change or a laser reports an
+error), so that a reading after a stop averages n samples of the 750 Hz laser
+noise. Sampling runs at ``rate`` (the controller's rate: each sample is a fresh
+laser value since 750 Hz > rate).
+
+Ports (SI)
+----------
+in   motors.position_reported  3  m   stage readings z_a, z_b, z_c
+in   lasers.distance           3  m   laser readings r_i
+in   lasers.status             3  -   0 valid, else the optoNCDT error code
+out  estimate        abstract ``TipEstimate`` (tip, cov, z, legs, laser mean, n, ok)
+out  tip             3  m     tip estimate from the window's mean readings
+out  tip_covariance  9  m^2   its covariance (row-major 3x3; NaN if the weights are unknown)
+out  n_samples       1  -     samples in the window (0 .. n_average)
+out  window          abstract ``LaserWindow`` (n, stage readings, mean laser readings and legs): cheap
+
+The outputs are computed lazily from the window (state): the controller reads
+them only when it needs a reading.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydrake.common.value import Value
+from pydrake.systems.framework import BasicVector, LeafSystem
+
+from analysis import estimators as E
+from analysis.machine import Machine
+
+
+@dataclass
+class LaserWindow:
+    """The window's raw content (cheap): what the sequential algorithm needs."""
+
+    n: int = 0  # samples in the window
+    z: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))  # stage readings during the window [m]
+    laser: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))  # mean readings [m]
+    legs: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))  # mean legs r + d [m]
+
+
+@dataclass
+class TipEstimate:
+    tip: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))  # [m]
+    cov: np.ndarray = field(default_factory=lambda: np.full((3, 3), np.nan))  # [m^2]
+    z: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))  # stage readings used [m]
+    legs: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))  # mean legs l = r + d [m]
+    laser: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))  # mean laser readings [m]
+    n: int = 0  # samples averaged
+    ok: bool = False
+    chi2: float = float("nan")
+    method: str = ""
+
+
+def estimate_tip(machine: Machine, method: str, z, laser, weights: E.FusedWeights | None = None,
+                 stationary: int = 0) -> TipEstimate:
+    """One tip estimate (and covariance where the weights are known) from mean readings."""
+    z = np.asarray(z, float).reshape(1, 3)
+    r = np.asarray(laser, float).reshape(1, 3)
+    est = E.estimate(machine, method, z, r, stationary=stationary, weights=weights)
+    if est.cov is not None:
+        cov = est.cov[0]
+    elif weights is not None:
+        J = E.jacobian(machine, method, est.z, est.legs, est.tip, stationary=stationary, weights=weights)[0]
+        var = weights.variances(1)[:, 0]
+        cov = (J * var[None]) @ J.T
+        if weights.tip is not None:
+            cov = cov + np.diag(np.asarray(weights.tip, float) ** 2)
+    else:
+        cov = np.full((3, 3), np.nan)
+    chi2 = float(est.chi2[0]) if est.chi2 is not None else float("nan")
+    return TipEstimate(tip=est.tip[0].copy(), cov=cov, z=z[0].copy(), legs=(r[0] + machine.d),
+                       laser=r[0].copy(), n=1, ok=bool(est.ok[0]), chi2=chi2, method=method)
+
+
+class TipEstimator(LeafSystem):
+    def __init__(self, machine: Machine, method: str = "trilateration", weights: E.FusedWeights | None = None,
+                 n_average: int = 8, rate: float = 200.0, stationary: int = 0):
+        super().__init__()
+        if method not in E.ESTIMATORS:
+            raise ValueError(f"estimator {method!r} unknown; known: {', '.join(E.ESTIMATORS)}")
+        if method == "fused" and weights is None:
+            raise ValueError("the fused estimator needs weights")
+        self.machine, self.method, self.weights = machine, method, weights
+        self.n_average, self.stationary = int(n_average), int(stationary)
+        self.period = 1.0 / float(rate)
+        n = self.n_average
+        # Window: [count, head, z_ref(3), samples(n x 3)]
+        self._g = self.DeclareDiscreteState(np.concatenate([[0.0, 0.0], np.full(3, np.nan), np.zeros(3 * n)]))
+        self._in_z = self.DeclareVectorInputPort("motors.position_reported", 3)
+        self._in_r = self.DeclareVectorInputPort("lasers.distance", 3)
+        self._in_s = self.DeclareVectorInputPort("lasers.status", 3)
+        self.DeclarePeriodicDiscreteUpdateEvent(self.period, 0.0, self._update)
+        state = {self.discrete_state_ticket(self._g)}
+        self.DeclareAbstractOutputPort("estimate", lambda: Value(TipEstimate()), self._calc_estimate,
+                                       prerequisites_of_calc=state)
+        self.DeclareVectorOutputPort("tip", 3, self._calc_tip, prerequisites_of_calc=state)
+        self.DeclareVectorOutputPort("tip_covariance", 9, self._calc_cov, prerequisites_of_calc=state)
+        self.DeclareVectorOutputPort("n_samples", 1, self._calc_n, prerequisites_of_calc=state)
+        self.DeclareAbstractOutputPort("window", lambda: Value(LaserWindow()), self._calc_window,
+                                       prerequisites_of_calc=state)
+        self._memo_key = None
+        self._memo = TipEstimate()
+        self._wmemo_key = None
+        self._wmemo = LaserWindow()
+
+    def _update(self, context, discrete_state):
+        x = context.get_discrete_state(self._g).get_value().copy()
+        z = self._in_z.Eval(context)
+        r = self._in_r.Eval(context)
+        s = self._in_s.Eval(context)
+        n = self.n_average
+        if np.any(s != 0) or not np.all(np.isfinite(r)):
+            x[0] = 0.0
+            x[2:5] = np.nan
+        else:
+            if not np.array_equal(x[2:5], z):  # stages moved (or first sample): restart the window
+                x[0] = 0.0
+                x[1] = 0.0
+                x[2:5] = z
+            head = int(x[1])
+            x[5 + 3 * head:8 + 3 * head] = r
+            x[1] = (head + 1) % n
+            x[0] = min(x[0] + 1.0, n)
+        discrete_state.get_mutable_vector(self._g).SetFromVector(x)
+
+    def window(self, context) -> LaserWindow:
+        x = context.get_discrete_state(self._g).get_value()
+        key = x.tobytes()
+        if key == self._wmemo_key:
+            return self._wmemo
+        count = int(x[0])
+        if count == 0:
+            w = LaserWindow()
+        else:
+            samples = x[5:].reshape(self.n_average, 3)
+            head = int(x[1])
+            if count < self.n_average:
+                idx = [(head - 1 - k) % self.n_average for k in range(count)]
+                mean = samples[idx].mean(axis=0)
+            else:
+                mean = samples.mean(axis=0)
+            w = LaserWindow(n=count, z=x[2:5].copy(), laser=mean, legs=mean + self.machine.d)
+        self._wmemo_key, self._wmemo = key, w
+        return w
+
+    def estimate(self, context) -> TipEstimate:
+        w = self.window(context)
+        if self._memo_key is w:
+            return self._memo
+        if w.n == 0:
+            est = TipEstimate()
+        else:
+            est = estimate_tip(self.machine, self.method, w.z, w.laser, self.weights, self.stationary)
+            est.n = w.n
+        self._memo_key, self._memo = w, est
+        return est
+
+    def _calc_window(self, context, out):
+        out.set_value(self.window(context))
+
+    def _calc_estimate(self, context, out):
+        out.set_value(self.estimate(context))
+
+    def _calc_tip(self, context, out: BasicVector):
+        out.SetFromVector(self.estimate(context).tip)
+
+    def _calc_cov(self, context, out: BasicVector):
+        out.SetFromVector(self.estimate(context).cov.ravel())
+
+    def _calc_n(self, context, out: BasicVector):
+        out.SetFromVector([context.get_discrete_state(self._g).get_value()[0]])

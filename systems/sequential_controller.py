@@ -1,0 +1,848 @@
+"""Measurement controller: the movement algorithm (Ch. 5.3.1) and the measurement
+module (Ch. 5.3.2) of the thesis as one explicit state machine.
+
+One LeafSystem with its memory in abstract state (``ControllerState``: the mode
+is an Enum) and one periodic unrestricted update at ``job.control_rate``. It
+connects only to station ports (diagrams/PORTS.md) plus the IK planner and the
+tip estimator, so the same controller runs in simulation, against emulators
+and on the machine.
+
+Modes (``Mode``) and what each waits for
+----------------------------------------
+INIT      stop held; waits for idle stages and valid readings (startup_timeout),
+          then commands "stay" and releases the stop.
+TRANSIT   open-loop waypoint moves around the workpiece to the approach start
+          (the planner per waypoint; ``job.transit_moves``: ``coordinated`` all
+          stages together (default, for both strategies), ``sequential`` one
+          stage at a time). Waits: PLAN, MOVE.
+POSITION  the laser-corrected move to the approach start:
+          ``sequential`` (5.3.1): IK -> move stage a alone -> average the lasers ->
+          law of cosines between legs a and b (b stationary, z_b = its reading)
+          gives z_a* = z_b + dz_ab (``kinematics.sequential_pivot_heights``,
+          prior = the command, which picks the root) -> correct the command by
+          (z_a - z_a*) (the total correction clamped to +-max_correction) ->
+          repeat to the tolerance or max_iterations; then b (c stationary), then
+          c (a stationary); finally the tip by the direct model (trilateration)
+          from the chain's pivot heights z_a*, z_b*, z_c* and the lasers (kept
+          as the "believed" position and, carried along by the later commands,
+          as the ``tip_chain`` column of each point: the thesis's estimate).
+          ``coordinated``: all stages to the IK targets, then estimate the tip
+          (estimator), re-plan target + error, re-command; to the tolerance,
+          the estimate's own noise, or max_iterations.
+          Waits: PLAN, MOVE, SAMPLES.
+APPROACH  plans the approach line in segments, then streams the setpoint along
+          it at approach_speed; a trigger stops the motors at once (the stop
+          output is a direct-feedthrough interlock on probe.triggered) and the
+          mode goes to STOPPING (so does a stage found halted short of its
+          command: a trigger shorter than a tick). Reaching the end of the line
+          without a trigger is the fault "probe did not trigger". Waits: PLAN,
+          the approach itself (bounded by its length / speed + move_timeout).
+STOPPING  stop held, waits for the stages to be idle (stop_timeout).
+BACKOFF   (double touch) back along the line until the probe has released and
+          at least touch_backoff + the stage backlash before the slow-touch start;
+          still triggered after retract_distance is a fault.
+TOUCH     second touch: back at retract speed to touch_backoff before the last
+          untriggered reading of the first approach, then at touch_speed; a
+          trigger -> STOPPING. No trigger within touch_overrun past the first
+          stop: search again at approach speed and record that touch (a single
+          touch, flagged); no trigger by the end of the approach line is a fault.
+READ      stop held, waits for n_average laser samples at rest (SAMPLES), takes
+          the estimator's tip and covariance and records the point.
+RETRACT   streams back along the line by retract_distance; waits MOVE; the probe
+          must have released. Then the next point (TRANSIT) or DONE.
+RELEASE   (between the above) commands "stay", drops the stop, then goes on.
+DONE      all points measured; stages hold.
+FAULT     stop held forever; ``fault`` names the problem and the value.
+
+Every wait has a deadline; passing it is a fault naming the mode and the wait.
+In every mode the controller faults on: probe overtravel, a stalled stage
+(status 13), a laser error code, an unexpected trigger (outside APPROACH /
+TOUCH and the modes that start deflected), and a planner "unreachable" verdict.
+
+Ports (SI)
+----------
+in   motors.position_reported 3 m | motors.status 3 | lasers.distance 3 m |
+     lasers.status 3 | probe.triggered 1 | probe.overtravel 1   (station)
+in   plan          abstract ``ik_planner.Plan``      (IkPlanner.plan)
+in   estimate      abstract ``estimator.TipEstimate`` (TipEstimator.estimate)
+in   window        abstract ``estimator.LaserWindow`` (TipEstimator.window: mean readings at rest)
+out  motors.position_command 3 m     (state)
+out  motors.stop   1   (state OR interlock: overtravel, or a trigger while moving toward the work)
+out  target_tip    3 m  request to the planner (state)
+out  status        abstract ``JobStatus`` (mode, point, fault reason, counts)
+out  mode          1   Mode value (for logs)
+out  points        abstract ``Records`` of ``MeasuredPoint`` (append-only)
+out  positionings  abstract ``Records`` of ``PositioningEvent`` (append-only)
+"""
+from __future__ import annotations
+
+import copy
+import enum
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydrake.common.value import Value
+from pydrake.systems.framework import BasicVector, LeafSystem
+
+from analysis import kinematics as K
+from analysis.machine import Machine
+from diagrams.job_config import JobSpec
+from systems.estimator import LaserWindow, TipEstimate
+from systems.ik_planner import Plan
+
+LEG_NAMES = "abc"
+MOTOR_IDLE, MOTOR_STALLED = 0.0, 13.0
+LASER_CODES = {16370: "no object", 16372: "too close", 16374: "too far", 16376: "cannot evaluate",
+               16378: "laser off", 16380: "trigger too fast"}
+# Sequential order (thesis steps 3-9): stage moved, stage held stationary.
+SEQ_ORDER = ((0, 1), (1, 2), (2, 0))
+
+
+class Mode(enum.IntEnum):
+    INIT = 0
+    TRANSIT = 1
+    POSITION = 2
+    APPROACH = 3
+    STOPPING = 4
+    BACKOFF = 5
+    TOUCH = 6
+    READ = 7
+    RETRACT = 8
+    RELEASE = 9
+    DONE = 10
+    FAULT = 11
+
+
+class Wait(enum.IntEnum):
+    NONE = 0
+    PLAN = 1
+    MOVE = 2
+    SAMPLES = 3
+    IDLE = 4
+    STREAM = 5
+
+
+# Modes in which a trigger is expected or the stylus may start deflected.
+_TRIGGER_OK = {Mode.APPROACH, Mode.TOUCH, Mode.STOPPING, Mode.READ, Mode.RELEASE, Mode.BACKOFF,
+               Mode.RETRACT, Mode.DONE, Mode.FAULT}
+# Modes in which a trigger stops the motors at once (interlock on the stop output).
+_INTERLOCK = {Mode.INIT, Mode.TRANSIT, Mode.POSITION, Mode.APPROACH, Mode.TOUCH}
+
+
+class Records(tuple):
+    """Append-only tuple of frozen records; shared, not copied, when the state is cloned."""
+
+    def __deepcopy__(self, memo):
+        return self
+
+    def __copy__(self):
+        return self
+
+    def append(self, item) -> "Records":
+        return Records(self + (item,))
+
+
+@dataclass(frozen=True)
+class ProbePoint:
+    """One probing target: nominal ball centre at contact, approach direction, transit path."""
+
+    contact: np.ndarray  # (3,) nominal ball centre at contact [m]
+    direction: np.ndarray  # (3,) unit approach direction (into the surface)
+    waypoints: np.ndarray  # (K, 3) transit waypoints, the last one is the approach start [m]
+    normal: np.ndarray = None  # (3,) outward surface normal (for reports)
+
+    def __deepcopy__(self, memo):
+        return self
+
+
+@dataclass(frozen=True)
+class MeasuredPoint:
+    index: int  # point number (0-based)
+    t: float  # time the reading was taken [s]
+    tip: np.ndarray  # estimated tip (ball centre) [m]
+    cov: np.ndarray  # (3, 3) covariance of the estimate [m^2]
+    nominal: np.ndarray  # nominal contact ball centre [m]
+    direction: np.ndarray  # approach direction
+    z_reported: np.ndarray  # stage readings at the reading [m]
+    laser: np.ndarray  # mean laser readings [m]
+    n_samples: int
+    tip_chain: np.ndarray  # sequential mode: tip from the chain's pivot heights (thesis DPKM) [m]
+    t_start: float  # time this point's transit started [s]
+    touches: int  # 1 single touch, 2 double touch
+    moves: int  # stage moves commanded for this point (sum over stages)
+    estimator: str
+
+    def __deepcopy__(self, memo):
+        return self
+
+
+@dataclass(frozen=True)
+class PositioningEvent:
+    index: int
+    t: float
+    target: np.ndarray  # the approach start the movement algorithm aimed at [m]
+    believed: np.ndarray  # where the controller believes the tip is (DPKM / estimator) [m]
+    iterations: int  # correction iterations (sum over stages for sequential)
+    strategy: str
+    duration: float  # time spent in POSITION [s]
+
+    def __deepcopy__(self, memo):
+        return self
+
+
+@dataclass
+class JobStatus:
+    mode: str = "INIT"
+    mode_id: int = 0
+    point: int = 0
+    n_targets: int = 0
+    n_recorded: int = 0
+    fault: str = ""
+    done: bool = False
+    failed: bool = False
+    t_mode: float = 0.0
+
+
+@dataclass
+class ControllerState:
+    mode: Mode = Mode.INIT
+    wait: Wait = Wait.IDLE
+    deadline: float = math.inf
+    t_mode: float = 0.0
+    after: Mode = Mode.TRANSIT  # where RELEASE goes
+    rel: int = 0
+    point: int = 0
+    wp: int = 0
+    stage: int = 0  # sequential: index into SEQ_ORDER; transit: stage being moved
+    it: int = 0
+    it_total: int = 0
+    z_cmd: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    stop: bool = True
+    request: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
+    move_mask: np.ndarray = field(default_factory=lambda: np.zeros(3, bool))
+    z_plan: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))  # IK of the current target
+    z_target: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))  # target of the current waypoint
+    corr: np.ndarray = field(default_factory=lambda: np.zeros(3))  # correction (stage or tip space)
+    z_known: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))  # chain's pivot heights
+    legs_last: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
+    # approach line: s grid [m] and stage heights at the grid points
+    s_grid: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    z_grid: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    n_planned: int = 0
+    s: float = 0.0
+    s_end: float = 0.0
+    s_stop: float = 0.0  # arc length where the stages stopped after a touch
+    s_slow: float = 0.0  # the slow second touch starts here
+    rep_prev: np.ndarray = field(default_factory=lambda: np.zeros(3))  # stage readings one tick earlier
+    speed: float = 0.0
+    touch: int = 0
+    retries: int = 0  # re-searches after a slow touch found no surface
+    t_point: float = 0.0
+    t_position: float = 0.0
+    moves_point: int = 0
+    n_moves: np.ndarray = field(default_factory=lambda: np.zeros(3, int))
+    fault: str = ""
+    points: Records = field(default_factory=Records)
+    positionings: Records = field(default_factory=Records)
+
+    def __deepcopy__(self, memo):
+        # Copy-on-write: the update never mutates a field in place (it assigns new
+        # arrays), so a shallow copy is a faithful clone and costs ~2 us instead of
+        # ~150 us per tick for a deep copy of all the arrays.
+        return copy.copy(self)
+
+
+def _mm(p) -> str:
+    return "(" + ", ".join(f"{v * 1e3:.4f}" for v in np.asarray(p, float)) + ") mm"
+
+
+class SequentialController(LeafSystem):
+    MAX_RETOUCH = 1
+    def __init__(self, machine: Machine, job: JobSpec, targets: list[ProbePoint], initial_command=None):
+        super().__init__()
+        self.machine = machine
+        self.job = job.validate() if hasattr(job, "validate") else job
+        self.targets = list(targets)
+        self.period = 1.0 / float(job.control_rate)
+        self.strategy = job.controller
+        st = machine.stage
+        self._zq_tol = 0.51 * st.microstep + 1e-12  # reported vs command after a move
+        # Back-off after the first touch: touch_backoff plus the stages' backlash (the
+        # preset's value: a reversal loses that much motion before the carriage moves).
+        self._backoff = job.touch_backoff + st.backlash
+        s0 = ControllerState()
+        if initial_command is not None:
+            s0.z_cmd = np.asarray(initial_command, float).copy()
+        s0.deadline = job.startup_timeout
+        self._s0 = s0
+        self._g = self.DeclareAbstractState(Value(s0))
+
+        self._in = {}
+        for name, size in (("motors.position_reported", 3), ("motors.status", 3), ("lasers.distance", 3),
+                           ("lasers.status", 3), ("probe.triggered", 1), ("probe.overtravel", 1)):
+            self._in[name] = self.DeclareVectorInputPort(name, size)
+        self._in_trig, self._in_over = self._in["probe.triggered"], self._in["probe.overtravel"]
+        self._in_plan = self.DeclareAbstractInputPort("plan", Value(Plan()))
+        self._in_est = self.DeclareAbstractInputPort("estimate", Value(TipEstimate()))
+        self._in_win = self.DeclareAbstractInputPort("window", Value(LaserWindow()))
+
+        state = {self.abstract_state_ticket(self._g)}
+        self.DeclareVectorOutputPort("motors.position_command", 3, self._calc_cmd, prerequisites_of_calc=state)
+        self.DeclareVectorOutputPort(
+            "motors.stop", 1, self._calc_stop,
+            prerequisites_of_calc={self.abstract_state_ticket(self._g),
+                                   self._in["probe.triggered"].ticket(), self._in["probe.overtravel"].ticket()})
+        self.DeclareVectorOutputPort("target_tip", 3, self._calc_request, prerequisites_of_calc=state)
+        self.DeclareAbstractOutputPort("status", lambda: Value(JobStatus()), self._calc_status,
+                                       prerequisites_of_calc=state)
+        self.DeclareVectorOutputPort("mode", 1, self._calc_mode, prerequisites_of_calc=state)
+        self.DeclareAbstractOutputPort("points", lambda: Value(Records()), self._calc_points,
+                                       prerequisites_of_calc=state)
+        self.DeclareAbstractOutputPort("positionings", lambda: Value(Records()), self._calc_positionings,
+                                       prerequisites_of_calc=state)
+        self.DeclarePeriodicUnrestrictedUpdateEvent(self.period, 0.0, self._update)
+
+    # ------------------------------------------------------------------ outputs
+    def _st(self, context) -> ControllerState:
+        return context.get_abstract_state(self._g).get_value()
+
+    def _calc_cmd(self, context, out: BasicVector):
+        out.SetFromVector(self._st(context).z_cmd)
+
+    def _calc_stop(self, context, out: BasicVector):
+        s = self._st(context)
+        stop = s.stop
+        if not stop:
+            if self._in_over.Eval(context)[0] > 0.5:
+                stop = True
+            elif s.mode in _INTERLOCK and self._in_trig.Eval(context)[0] > 0.5:
+                stop = True
+        out.get_mutable_value()[0] = 1.0 if stop else 0.0
+
+    def _calc_request(self, context, out: BasicVector):
+        out.SetFromVector(self._st(context).request)
+
+    def _calc_status(self, context, out):
+        s = self._st(context)
+        out.set_value(JobStatus(mode=s.mode.name, mode_id=int(s.mode), point=s.point, n_targets=len(self.targets),
+                                n_recorded=len(s.points), fault=s.fault, done=s.mode == Mode.DONE,
+                                failed=s.mode == Mode.FAULT, t_mode=s.t_mode))
+
+    def _calc_mode(self, context, out: BasicVector):
+        out.SetFromVector([float(self._st(context).mode)])
+
+    def _calc_points(self, context, out):
+        out.set_value(self._st(context).points)
+
+    def _calc_positionings(self, context, out):
+        out.set_value(self._st(context).positionings)
+
+    def initial_state(self) -> ControllerState:
+        return copy.deepcopy(self._s0)
+
+    # ------------------------------------------------------------------ helpers
+    def _enter(self, s: ControllerState, mode: Mode, t: float):
+        s.mode = mode
+        s.t_mode = t
+        s.wait = Wait.NONE
+        s.deadline = math.inf
+
+    def _fault(self, s: ControllerState, t: float, reason: str):
+        where = f"point {s.point + 1}/{len(self.targets)}, mode {s.mode.name}"
+        s.fault = f"{reason} [{where}, t = {t:.3f} s]"
+        s.mode = Mode.FAULT
+        s.t_mode = t
+        s.wait = Wait.NONE
+        s.deadline = math.inf
+        s.stop = True
+
+    def _wait(self, s: ControllerState, wait: Wait, t: float, timeout: float):
+        s.wait = wait
+        s.deadline = t + timeout
+
+    def _command(self, s: ControllerState, z, mask=None):
+        z = np.asarray(z, float)
+        mask = np.ones(3, bool) if mask is None else np.asarray(mask, bool)
+        new = np.where(mask, z, s.z_cmd)
+        changed = new != s.z_cmd
+        if np.any(changed):
+            s.n_moves = s.n_moves + changed.astype(int)
+            s.moves_point += int(changed.sum())
+            # The chain's belief follows the commanded motion (thesis: z_i known from the motors).
+            s.z_known = s.z_known + (new - s.z_cmd)
+            s.z_cmd = new
+
+    def _request_plan(self, s: ControllerState, tip, t: float):
+        s.request = np.asarray(tip, float).copy()
+        self._wait(s, Wait.PLAN, t, self.job.plan_timeout)
+
+    def _plan_ready(self, s: ControllerState, plan: Plan) -> bool:
+        return plan.matches(s.request)
+
+    def _start_move(self, s: ControllerState, z, mask, t: float):
+        self._command(s, z, mask)
+        s.move_mask = np.asarray(mask, bool).copy()
+        self._wait(s, Wait.MOVE, t, self.job.move_timeout)
+
+    def _move_done(self, s: ControllerState, rep, status) -> bool:
+        m = s.move_mask
+        return bool(np.all(status[m] == MOTOR_IDLE) and np.all(np.abs(rep[m] - s.z_cmd[m]) <= self._zq_tol))
+
+    def _window_ready(self, context, rep):
+        """The laser window if it holds n_average samples taken at the present stage readings."""
+        w: LaserWindow = self._in_win.Eval(context)
+        if w.n >= self.job.n_average and np.array_equal(w.z, rep):
+            return w
+        return None
+
+    def _estimate_ready(self, context, rep):
+        if self._window_ready(context, rep) is None:
+            return None
+        est: TipEstimate = self._in_est.Eval(context)
+        return est if est.ok else None
+
+    def _release(self, s: ControllerState, after: Mode, t: float, rep):
+        self._enter(s, Mode.RELEASE, t)
+        s.after = after
+        s.rel = 0
+        s.stop = True
+        self._command(s, rep)  # "stay where you are" (taken as seen when the stop drops)
+
+    def _z_at(self, s: ControllerState, sv: float) -> np.ndarray:
+        """Stage heights at arc length sv on the approach line (linear beyond its ends)."""
+        g, Z = s.s_grid, s.z_grid
+        if sv <= g[0]:
+            k = 0
+        elif sv >= g[-1]:
+            k = len(g) - 2
+        else:
+            k = int(np.searchsorted(g, sv, side="right") - 1)
+        f = (sv - g[k]) / (g[k + 1] - g[k])
+        return Z[k] + f * (Z[k + 1] - Z[k])
+
+    def _s_of(self, s: ControllerState, z) -> float:
+        """Arc length of the line point nearest to stage heights z (local projection)."""
+        best, best_d = 0.0, math.inf
+        g, Z = s.s_grid, s.z_grid
+        for k in range(len(g) - 1):
+            dz = Z[k + 1] - Z[k]
+            f = float(np.clip((z - Z[k]) @ dz / (dz @ dz), -10.0 if k == 0 else 0.0, 1.0))
+            d = float(np.linalg.norm(Z[k] + f * dz - z))
+            if d < best_d:
+                best, best_d = g[k] + f * (g[k + 1] - g[k]), d
+        return best
+
+    def _start_stream(self, s: ControllerState, mode: Mode, s_from: float, s_to: float, speed: float, t: float):
+        self._enter(s, mode, t)
+        s.s = s_from
+        s.s_end = s_to
+        s.speed = speed
+        duration = abs(s_to - s_from) / speed
+        self._wait(s, Wait.STREAM, t, duration + self.job.move_timeout)
+
+    def _stream_step(self, s: ControllerState) -> bool:
+        """Advance the setpoint one tick; True when the end of the line is commanded."""
+        step = s.speed * self.period
+        if s.mode == Mode.TOUCH:  # fast up to touch_backoff before the first stop, then slow
+            thr = s.s_slow
+            if s.s < thr:
+                s.s = min(s.s + step, thr)
+            else:
+                s.s = min(s.s + self.job.touch_speed * self.period, s.s_end)
+        elif s.s_end >= s.s:
+            s.s = min(s.s + step, s.s_end)
+        else:
+            s.s = max(s.s - step, s.s_end)
+        self._command(s, self._z_at(s, s.s))
+        return s.s == s.s_end
+
+    # ------------------------------------------------------------------ update
+    def _update(self, context, state):
+        t = context.get_time()
+        s = copy.copy(self._st(context))  # shallow: fields are replaced, never mutated in place
+        if s.mode in (Mode.DONE, Mode.FAULT):
+            return
+        rep = self._in["motors.position_reported"].Eval(context)
+        status = self._in["motors.status"].Eval(context)
+        lstat = self._in["lasers.status"].Eval(context)
+        trig = self._in["probe.triggered"].Eval(context)[0] > 0.5
+        over = self._in["probe.overtravel"].Eval(context)[0] > 0.5
+        self._step(s, t, rep, status, lstat, trig, over, context)
+        state.get_mutable_abstract_state(self._g).set_value(s)
+
+    def _checks(self, s, t, rep, status, lstat, trig, over) -> bool:
+        if over:
+            self._fault(s, t, "probe overtravel: the stylus exceeded its overtravel (emergency stop)")
+            return False
+        stalled = np.flatnonzero(status == MOTOR_STALLED)
+        if stalled.size:
+            k = int(stalled[0])
+            self._fault(s, t, f"stage {LEG_NAMES[k]} stalled (Zaber status 13) at reported z = "
+                              f"{rep[k] * 1e3:.4f} mm")
+            return False
+        bad = np.flatnonzero(lstat != 0)
+        if bad.size:
+            k = int(bad[0])
+            code = int(lstat[k])
+            self._fault(s, t, f"laser {LEG_NAMES[k]} out of range: status {code} "
+                              f"({LASER_CODES.get(code, 'no valid measurement')})")
+            return False
+        if trig and s.mode not in _TRIGGER_OK:
+            self._fault(s, t, "unexpected probe trigger while moving (collision?) at reported z = "
+                              f"{_mm(rep)}")
+            return False
+        if t > s.deadline + 1e-9:
+            self._fault(s, t, f"timeout: waited more than {s.deadline - s.t_mode:.3f} s for "
+                              f"{s.wait.name.lower()} in mode {s.mode.name}")
+            return False
+        return True
+
+    def _step(self, s: ControllerState, t, rep, status, lstat, trig, over, context):
+        if not self._checks(s, t, rep, status, lstat, trig, over):
+            return
+        job = self.job
+        mode = s.mode
+        if mode == Mode.INIT:
+            if np.all(status == MOTOR_IDLE):
+                s.z_known = rep.copy()
+                s.z_cmd = rep.copy()
+                self._release(s, Mode.TRANSIT, t, rep)
+            return
+        if mode == Mode.RELEASE:
+            s.rel += 1
+            if s.rel == 1:
+                s.stop = False
+            elif s.rel >= 2:
+                after = s.after
+                if after == Mode.RETRACT:
+                    self._start_stream(s, Mode.RETRACT, s.s_stop, s.s_stop - job.retract_distance,
+                                       job.retract_speed, t)
+                elif after == Mode.BACKOFF:
+                    # Back until the probe has released and at least to s_slow - backoff
+                    # (at most retract_distance: then it is a fault).
+                    self._start_stream(s, Mode.BACKOFF, s.s_stop, s.s_stop - job.retract_distance,
+                                       job.retract_speed, t)
+                elif s.point >= len(self.targets):
+                    self._enter(s, Mode.DONE, t)
+                else:
+                    self._begin_point(s, t)
+            return
+        if mode == Mode.TRANSIT:
+            self._do_transit(s, t, rep, status, context)
+            return
+        if mode == Mode.POSITION:
+            if self.strategy == "sequential":
+                self._do_position_sequential(s, t, rep, status, context)
+            else:
+                self._do_position_coordinated(s, t, rep, status, context)
+            return
+        if mode == Mode.APPROACH:
+            self._do_approach(s, t, rep, status, trig, context)
+            return
+        if mode == Mode.TOUCH:
+            if trig or self._halted(s, rep, status):
+                self._enter(s, Mode.STOPPING, t)
+                s.stop = True
+                self._wait(s, Wait.IDLE, t, job.stop_timeout)
+                return
+            if self._stream_step(s) and np.all(status == MOTOR_IDLE) and \
+                    np.all(np.abs(rep - s.z_cmd) <= self._zq_tol):
+                if s.s < s.s_grid[-1]:
+                    # The surface was not where the first touch put it (the stages' count
+                    # drifted against the carriages, or the part moved): search again at
+                    # approach speed; after MAX_RETOUCH failures that touch is recorded
+                    # (a single touch, flagged in the point's ``touches``).
+                    s.retries += 1
+                    s.touch = 0
+                    self._start_stream(s, Mode.APPROACH, s.s, s.s_grid[-1], job.approach_speed, t)
+                    s.rep_prev = rep
+                    return
+                self._fault(s, t, f"probe did not trigger on the slow touch within "
+                                  f"{(s.s_end - s.s_slow) * 1e6:.1f} um of travel, {s.retries + 1} attempts "
+                                  f"(nominal contact {_mm(self.targets[s.point].contact)})")
+            return
+        if mode == Mode.STOPPING:
+            if np.all(status == MOTOR_IDLE):
+                s.s_stop = self._s_of(s, rep)
+                if s.touch == 0:
+                    # The first contact lies between the last untriggered tick and the stop:
+                    # the slow touch starts touch_backoff before that tick's position.
+                    s.s_slow = self._s_of(s, s.rep_prev) - job.touch_backoff
+                if s.touch == 0 and job.touch_speed > 0 and s.retries < self.MAX_RETOUCH:
+                    s.touch = 1
+                    self._release(s, Mode.BACKOFF, t, rep)
+                else:
+                    self._enter(s, Mode.READ, t)
+                    self._wait(s, Wait.SAMPLES, t, job.sample_timeout)
+            return
+        if mode == Mode.READ:
+            est = self._estimate_ready(context, rep)
+            if est is not None:
+                self._record(s, t, est)
+                self._release(s, Mode.RETRACT, t, rep)
+            return
+        if mode in (Mode.BACKOFF, Mode.RETRACT):
+            if mode == Mode.BACKOFF and not trig and s.s <= s.s_slow - self._backoff:
+                s.s_end = s.s  # released and far enough back: stop here
+            end = self._stream_step(s)
+            if end and np.all(status == MOTOR_IDLE) and np.all(np.abs(rep - s.z_cmd) <= self._zq_tol):
+                if trig:
+                    self._fault(s, t, f"probe still triggered after moving {abs(s.s_stop - s.s) * 1e6:.1f} um "
+                                      f"off the surface ({mode.name.lower()})")
+                    return
+                if mode == Mode.BACKOFF:
+                    # Back to s_slow at retract speed (this takes up the backlash again),
+                    # then on at touch_speed.
+                    self._start_stream(s, Mode.TOUCH, s.s, s.s_stop + job.touch_overrun, job.retract_speed, t)
+                    s.deadline += (s.s_stop + job.touch_overrun - s.s_slow) / job.touch_speed
+                else:
+                    s.point += 1
+                    if s.point >= len(self.targets):
+                        self._enter(s, Mode.DONE, t)
+                    else:
+                        self._begin_point(s, t)
+            return
+
+    def _halted(self, s: ControllerState, rep, status) -> bool:
+        """Stages idle short of the stream command in effect: the interlock stopped them.
+
+        A trigger shorter than a controller tick (a probe chattering at the
+        threshold) stops the stages through the interlock without being seen
+        at a tick; this catches it. (Called before the tick's new command: the
+        stages had one tick to reach or be moving toward ``z_cmd``.)
+        """
+        return bool(np.all(status == MOTOR_IDLE) and np.max(np.abs(rep - s.z_cmd)) > self._zq_tol)
+
+    # ---------------------------------------------------------------- pieces
+    def _begin_point(self, s: ControllerState, t: float):
+        s.mode = Mode.TRANSIT
+        s.t_mode = t
+        s.wait = Wait.NONE
+        s.deadline = math.inf
+        s.wp = 0
+        s.stage = 0
+        s.touch = 0
+        s.retries = 0
+        s.t_point = t
+        s.moves_point = 0
+
+    def _do_transit(self, s: ControllerState, t, rep, status, context):
+        wps = self.targets[s.point].waypoints
+        if s.wp >= len(wps) - 1:  # the last waypoint is the approach start: laser-corrected move
+            self._enter(s, Mode.POSITION, t)
+            s.t_position = t
+            s.stage = 0
+            s.it = 0
+            s.it_total = 0
+            s.corr = np.zeros(3)
+            self._request_plan(s, wps[-1], t)
+            return
+        if s.wait == Wait.NONE:
+            self._request_plan(s, wps[s.wp], t)
+            return
+        if s.wait == Wait.PLAN:
+            plan: Plan = self._in_plan.Eval(context)
+            if not self._plan_ready(s, plan):
+                return
+            if not plan.reachable:
+                self._fault(s, t, f"unreachable transit waypoint: {plan.reason}")
+                return
+            s.z_target = plan.z.copy()
+            s.stage = 0
+            self._transit_move(s, t)
+            return
+        if s.wait == Wait.MOVE and self._move_done(s, rep, status):
+            if self.job.transit_moves == "sequential" and s.stage < 2:
+                s.stage += 1
+                self._transit_move(s, t)
+            else:
+                s.wp += 1
+                s.wait = Wait.NONE
+                self._do_transit(s, t, rep, status, context)
+
+    def _transit_move(self, s: ControllerState, t):
+        if self.job.transit_moves == "sequential":
+            mask = np.zeros(3, bool)
+            mask[s.stage] = True
+        else:
+            mask = np.ones(3, bool)
+        self._start_move(s, s.z_target, mask, t)
+
+    def _position_done(self, s: ControllerState, t, believed):
+        target = self.targets[s.point].waypoints[-1]
+        ev = PositioningEvent(index=s.point, t=t, target=np.asarray(target, float).copy(),
+                              believed=np.asarray(believed, float).copy(), iterations=s.it_total,
+                              strategy=self.strategy, duration=t - s.t_position)
+        s.positionings = s.positionings.append(ev)
+        self._begin_approach(s, t)
+
+    def _do_position_sequential(self, s: ControllerState, t, rep, status, context):
+        job = self.job
+        if s.wait == Wait.PLAN:
+            plan: Plan = self._in_plan.Eval(context)
+            if not self._plan_ready(s, plan):
+                return
+            if not plan.reachable:
+                self._fault(s, t, plan.reason)
+                return
+            s.z_plan = plan.z.copy()
+            s.stage, s.it, s.corr = 0, 0, np.zeros(3)
+            s.z_known = rep.copy()
+            k, _ = SEQ_ORDER[0]
+            self._seq_move(s, k, t)
+            return
+        k, held = SEQ_ORDER[s.stage]
+        if s.wait == Wait.MOVE:
+            if self._move_done(s, rep, status):
+                self._wait(s, Wait.SAMPLES, t, job.sample_timeout)
+            return
+        if s.wait == Wait.SAMPLES:
+            win = self._window_ready(context, rep)
+            if win is None:
+                return
+            legs = win.legs
+            s.legs_last = legs.copy()
+            # Thesis step 5-6: z_k* = z_held + dz from the law of cosines between legs k and
+            # held; z_held is the stationary motor's own position (its reading).
+            z_est, ok = K.sequential_pivot_heights(self.machine, held, rep[held], legs[None], s.z_cmd[None])
+            z_k = float(z_est[0, k])
+            err = float(s.z_plan[k] - z_k)
+            s.it += 1
+            s.it_total += 1
+            if abs(err) <= job.position_tolerance or s.it >= job.max_iterations:
+                zk = s.z_known.copy()
+                zk[k] = z_k
+                s.z_known = zk
+                if s.stage < 2:
+                    s.stage += 1
+                    s.it = 0
+                    self._seq_move(s, SEQ_ORDER[s.stage][0], t)
+                else:
+                    # Step 10: the tip by the direct model from the lasers and the chain's pivots.
+                    P = K.pivot_points(self.machine, s.z_known[None])
+                    tip, _ = K.trilaterate(P, legs[None])
+                    self._position_done(s, t, tip[0])
+                return
+            c = s.corr.copy()
+            c[k] = float(np.clip(c[k] + err, -job.max_correction, job.max_correction))
+            s.corr = c
+            self._seq_move(s, k, t)
+
+    def _seq_move(self, s: ControllerState, k: int, t):
+        mask = np.zeros(3, bool)
+        mask[k] = True
+        z = s.z_cmd.copy()
+        z[k] = s.z_plan[k] + s.corr[k]
+        if z[k] == s.z_cmd[k]:  # nothing to move: go straight to sampling
+            s.move_mask = mask
+            self._wait(s, Wait.SAMPLES, t, self.job.sample_timeout)
+            return
+        self._start_move(s, z, mask, t)
+
+    def _do_position_coordinated(self, s: ControllerState, t, rep, status, context):
+        job = self.job
+        target = self.targets[s.point].waypoints[-1]
+        if s.wait == Wait.PLAN:
+            plan: Plan = self._in_plan.Eval(context)
+            if not self._plan_ready(s, plan):
+                return
+            if not plan.reachable:
+                self._fault(s, t, plan.reason)
+                return
+            if s.it == 0:
+                s.z_plan = plan.z.copy()
+            if np.array_equal(plan.z, s.z_cmd):
+                s.move_mask = np.ones(3, bool)
+                self._wait(s, Wait.SAMPLES, t, job.sample_timeout)
+            else:
+                self._start_move(s, plan.z, np.ones(3, bool), t)
+            return
+        if s.wait == Wait.MOVE:
+            if self._move_done(s, rep, status):
+                self._wait(s, Wait.SAMPLES, t, job.sample_timeout)
+            return
+        if s.wait == Wait.SAMPLES:
+            est = self._estimate_ready(context, rep)
+            if est is None:
+                return
+            e = np.asarray(target, float) - est.tip
+            s.it += 1
+            s.it_total += 1
+            noise = 2.0 * math.sqrt(max(float(np.trace(est.cov)), 0.0)) if np.all(np.isfinite(est.cov)) else 0.0
+            if np.linalg.norm(e) <= max(job.position_tolerance, noise) or s.it >= job.max_iterations:
+                self._position_done(s, t, est.tip)
+                return
+            c = s.corr + e
+            n = np.linalg.norm(c)
+            if n > job.max_correction > 0:
+                c = c * (job.max_correction / n)
+            s.corr = c
+            self._request_plan(s, np.asarray(target, float) + c, t)
+
+    def _begin_approach(self, s: ControllerState, t):
+        job = self.job
+        tp = self.targets[s.point]
+        self._enter(s, Mode.APPROACH, t)
+        total = job.approach_distance + job.approach_overrun
+        m = max(1, int(math.ceil(total / job.segment_length - 1e-9)))
+        s.s_grid = np.linspace(0.0, total, m + 1)
+        z = np.full((m + 1, 3), np.nan)
+        z[0] = s.z_cmd
+        s.z_grid = z
+        s.n_planned = 0
+        self._request_plan(s, tp.waypoints[-1] + s.s_grid[1] * tp.direction, t)
+
+    def _do_approach(self, s: ControllerState, t, rep, status, trig, context):
+        job = self.job
+        tp = self.targets[s.point]
+        if s.wait == Wait.PLAN:
+            if trig:
+                self._fault(s, t, "probe triggered before the approach started")
+                return
+            plan: Plan = self._in_plan.Eval(context)
+            if not self._plan_ready(s, plan):
+                return
+            if not plan.reachable:
+                self._fault(s, t, f"approach line: {plan.reason}")
+                return
+            s.n_planned += 1
+            Z = s.z_grid.copy()
+            # Carry the positioning's correction along the line (stage errors are local).
+            offset = s.z_cmd - s.z_plan if np.all(np.isfinite(s.z_plan)) else np.zeros(3)
+            Z[s.n_planned] = plan.z + offset
+            s.z_grid = Z
+            if s.n_planned < len(s.s_grid) - 1:
+                self._request_plan(s, tp.waypoints[-1] + s.s_grid[s.n_planned + 1] * tp.direction, t)
+            else:
+                self._start_stream(s, Mode.APPROACH, 0.0, s.s_grid[-1], job.approach_speed, t)
+            return
+        if s.wait == Wait.STREAM:
+            if trig or self._halted(s, rep, status):
+                if s.touch == 0 and s.t_mode == t:  # triggered at once: no earlier reading
+                    s.rep_prev = rep
+                self._enter(s, Mode.STOPPING, t)
+                s.stop = True
+                self._wait(s, Wait.IDLE, t, job.stop_timeout)
+                return
+            s.rep_prev = rep
+            if self._stream_step(s) and np.all(status == MOTOR_IDLE) and \
+                    np.all(np.abs(rep - s.z_cmd) <= self._zq_tol):
+                self._fault(s, t, f"probe did not trigger within {s.s_grid[-1] * 1e3:.3f} mm of travel "
+                                  f"(approach_distance {job.approach_distance * 1e3:.3f} mm + overrun "
+                                  f"{job.approach_overrun * 1e3:.3f} mm) toward the nominal contact "
+                                  f"{_mm(tp.contact)}")
+
+    def _record(self, s: ControllerState, t, est: TipEstimate):
+        tp = self.targets[s.point]
+        tip_chain = np.full(3, np.nan)
+        if np.all(np.isfinite(s.z_known)):
+            P = K.pivot_points(self.machine, s.z_known[None])
+            tc, ok = K.trilaterate(P, est.legs[None])
+            tip_chain = tc[0]
+        rec = MeasuredPoint(index=s.point, t=t, tip=est.tip.copy(), cov=np.asarray(est.cov).copy(),
+                            nominal=np.asarray(tp.contact, float).copy(), direction=np.asarray(tp.direction).copy(),
+                            z_reported=est.z.copy(), laser=est.laser.copy(), n_samples=est.n, tip_chain=tip_chain,
+                            t_start=s.t_point, touches=2 if s.touch == 1 else 1,
+                            moves=s.moves_point, estimator=est.method)
+        s.points = s.points.append(rec)

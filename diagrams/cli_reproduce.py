@@ -28,6 +28,10 @@ STUDIES: dict[str, Study] = {
     "orbak2004": Study(
         "diagrams.reproduce_orbak2004",
         "seed 000, Orbak ACC 2004: adaptive control of a CMM drive (Figs 3-10)"),
+    "paccot2006": Study(
+        "diagrams.reproduce_paccot2006",
+        "seed 001, Paccot et al.: laser-based vs encoder-based computed torque on the force-driven "
+        "micro-CMM (Figs 12-15, table), and the adaptive law vs computed torque"),
 }
 
 

@@ -105,7 +105,7 @@ def _rot_from_z(axis):
 
 
 class PlantHandles:
-    """Indices and frames of the built plant (filled by ``AddMicroCmmPlant``)."""
+    """Indices and frames of the built plant (filled by ``add_machine_tree`` and ``AddMicroCmmPlant``)."""
 
     def __init__(self):
         self.instance = None
@@ -119,18 +119,29 @@ class PlantHandles:
         self.R_ref = None
 
 
-def AddMicroCmmPlant(builder, machine, workpieces, time_step: float, masses: MassEstimates = None):
-    """Add the MultibodyPlant and SceneGraph; return (plant, scene_graph, handles). Finalised."""
-    from pydrake.geometry import Box, CollisionFilterDeclaration, Cylinder, GeometrySet, Sphere
+def _box_inertia(mass, size, com=(0.0, 0.0, 0.0)):
+    from pydrake.multibody.tree import RotationalInertia, SpatialInertia
+
+    return SpatialInertia.MakeFromCentralInertia(
+        mass, np.asarray(com, float), RotationalInertia(*(mass / 12.0 * np.array([
+            size[1] ** 2 + size[2] ** 2, size[0] ** 2 + size[2] ** 2, size[0] ** 2 + size[1] ** 2]))))
+
+
+def add_machine_tree(plant, machine, masses: MassEstimates = None, effort_limit: float = None,
+                     position_controlled: bool = True) -> PlantHandles:
+    """Bodies, joints, stage actuators and ball constraints of the micro-CMM (no geometry).
+
+    ``position_controlled``: the stage actuators get SAP PD gains (driven by the
+    plant's desired-state port); False leaves them force-driven (actuation
+    input, [N] along the stage lines). ``effort_limit`` [N] defaults to the
+    stage's peak thrust. Shared by the position- and force-driven plants.
+    """
     from pydrake.math import RigidTransform, RotationMatrix
-    from pydrake.multibody.plant import AddMultibodyPlant, CoulombFriction, MultibodyPlantConfig
     from pydrake.multibody.tree import (BallRpyJoint, PdControllerGains, PrismaticJoint, RotationalInertia,
                                         SpatialInertia, UnitInertia)
 
     m = masses or MassEstimates()
-    plant, scene_graph = AddMultibodyPlant(MultibodyPlantConfig(
-        time_step=time_step, discrete_contact_approximation="sap"), builder)
-    plant.set_name("plant")
+    limit = float(machine.stage.peak_thrust if effort_limit is None else effort_limit)
     h = PlantHandles()
     inst = plant.AddModelInstance("micro_cmm")
     h.instance = inst
@@ -143,15 +154,8 @@ def AddMicroCmmPlant(builder, machine, workpieces, time_step: float, masses: Mas
     h.R_ref = R_ref
     names = "abc"
     world = plant.world_frame()
-    friction = CoulombFriction(0.3, 0.3)
-
-    def box_inertia(mass, size, com=(0.0, 0.0, 0.0)):
-        return SpatialInertia.MakeFromCentralInertia(
-            mass, np.asarray(com, float), RotationalInertia(*(mass / 12.0 * np.array([
-                size[1] ** 2 + size[2] ** 2, size[0] ** 2 + size[2] ** 2, size[0] ** 2 + size[1] ** 2]))))
 
     # Tetrahedron: three beams + platform/probe, as one composite inertia about the tip.
-    rb = float(machine.probe.stylus_ball_radius)
     M_tet = SpatialInertia.Zero()
     for i in range(3):
         u = U[i]
@@ -160,15 +164,15 @@ def AddMicroCmmPlant(builder, machine, workpieces, time_step: float, masses: Mas
         rot = Gu.CopyToFullMatrix3() * m.beam
         Ibeam = RotationalInertia(rot[0, 0], rot[1, 1], rot[2, 2], rot[0, 1], rot[0, 2], rot[1, 2])
         M_tet += SpatialInertia.MakeFromCentralInertia(m.beam, com, Ibeam)
-    M_tet += box_inertia(m.platform, (0.08, 0.08, 0.06), (0.0, 0.0, m.platform_com))
+    M_tet += _box_inertia(m.platform, (0.08, 0.08, 0.06), (0.0, 0.0, m.platform_com))
     tet = plant.AddRigidBody("tetrahedron", inst, M_tet)
     h.bodies["tetrahedron"] = tet
 
     carriages, runners = [], []
     for i in range(3):
-        c = plant.AddRigidBody(f"carriage_{names[i]}", inst, box_inertia(m.carriage, (0.06, 0.06, 0.03)))
+        c = plant.AddRigidBody(f"carriage_{names[i]}", inst, _box_inertia(m.carriage, (0.06, 0.06, 0.03)))
         carriages.append(c)
-        r = plant.AddRigidBody(f"runner_{names[i]}", inst, box_inertia(m.runner, (0.05, 0.05, 0.05)))
+        r = plant.AddRigidBody(f"runner_{names[i]}", inst, _box_inertia(m.runner, (0.05, 0.05, 0.05)))
         runners.append(r)
         h.bodies[c.name()] = c
         h.bodies[r.name()] = r
@@ -182,8 +186,9 @@ def AddMicroCmmPlant(builder, machine, workpieces, time_step: float, masses: Mas
             carriages[i].body_frame(), axis, machine.stage.z_min * Hn[i] - 0.01, machine.stage.z_max * Hn[i] + 0.01,
             damping=0.0))
         h.carriage_joints.append(j)
-        act = plant.AddJointActuator(f"stage_{names[i]}", j, effort_limit=float(machine.stage.peak_thrust))
-        act.set_controller_gains(PdControllerGains(p=KP, d=KD))
+        act = plant.AddJointActuator(f"stage_{names[i]}", j, effort_limit=limit)
+        if position_controlled:
+            act.set_controller_gains(PdControllerGains(p=KP, d=KD))
 
     # Ball joint at pivot a: frame on carriage_a rotated by R_ref; runner_a frame = tetrahedron orientation.
     F_ball = plant.AddFrame(_fixed_frame("ball_a_parent", carriages[0].body_frame(),
@@ -199,6 +204,27 @@ def AddMicroCmmPlant(builder, machine, workpieces, time_step: float, masses: Mas
             f"slide_{names[i]}", tet.body_frame(), runners[i].body_frame(), U[i], 0.2, 0.7, damping=0.0)))
     for i in (1, 2):
         plant.AddBallConstraint(runners[i], np.zeros(3), carriages[i], np.zeros(3))
+    return h
+
+
+def AddMicroCmmPlant(builder, machine, workpieces, time_step: float, masses: MassEstimates = None):
+    """Add the MultibodyPlant and SceneGraph; return (plant, scene_graph, handles). Finalised."""
+    from pydrake.geometry import Box, CollisionFilterDeclaration, Cylinder, GeometrySet, Sphere
+    from pydrake.math import RigidTransform
+    from pydrake.multibody.plant import AddMultibodyPlant, CoulombFriction, MultibodyPlantConfig
+
+    m = masses or MassEstimates()
+    plant, scene_graph = AddMultibodyPlant(MultibodyPlantConfig(
+        time_step=time_step, discrete_contact_approximation="sap"), builder)
+    plant.set_name("plant")
+    h = add_machine_tree(plant, machine, m, position_controlled=True)
+    carriages = [h.bodies[f"carriage_{n}"] for n in "abc"]
+    runners = [h.bodies[f"runner_{n}"] for n in "abc"]
+    tet = h.bodies["tetrahedron"]
+    U = machine.beam_directions_body()
+    names = "abc"
+    friction = CoulombFriction(0.3, 0.3)
+    rb = float(machine.probe.stylus_ball_radius)
 
     # ---- geometry --------------------------------------------------------
     grey, steel, blue = np.array([0.6, 0.6, 0.65, 1]), np.array([0.75, 0.75, 0.8, 1]), np.array([0.3, 0.4, 0.8, 1])
@@ -440,7 +466,6 @@ def AddMultibodyStation(builder, scenario, machine, z0) -> dict:
     z_true0 = motors.initial_true_heights()
     plant, scene_graph, h, cfg, u0 = _build_plant(builder, scenario, machine, z_true0)
     nx = plant.num_multibody_states()
-    nq = plant.num_positions()
     Hn = h.line_norms
 
     # motors' true carriage line (c + w t) -> the plant's desired state (q, v) of the carriages.

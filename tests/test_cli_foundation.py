@@ -5,7 +5,6 @@ import json
 import numpy as np
 import pytest
 
-from analysis import kinematics as K
 from analysis.machine import load_machine
 from diagrams.cli import main
 

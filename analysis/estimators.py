@@ -49,20 +49,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from analysis.kinematics import PAIRS, _pair_index, _sequential_c, _trilat_c  # shared component-first cores
 from analysis.machine import Machine
 
-PAIRS = ((0, 1), (1, 2), (2, 0))  # beta_ab, beta_bc, beta_ca (machine.cos_beta order)
 VARIABLES = ("stage_z", "leg", "pivot_x", "pivot_y", "pivot_z", "beta")
 NVAR = 18
 ESTIMATORS = ("trilateration", "sequential", "fused")
 _FLOOR_VAR = 1e-30  # variance floor [m^2 or rad^2]: keeps B C B^T invertible
-
-
-def _pair_index(i: int, j: int) -> int:
-    for p, (a, b) in enumerate(PAIRS):
-        if {a, b} == {i, j}:
-            return p
-    raise ValueError((i, j))
 
 
 @dataclass
@@ -109,65 +102,10 @@ def legs_from_laser(machine: Machine, laser) -> np.ndarray:
 # Cores on component-first arrays: P (3 legs, 3 xyz, n), l (3, n). Used by the
 # public functions and by the Monte-Carlo (per-trial geometry).
 # --------------------------------------------------------------------------
-def _trilat_c(P, l):
-    """Tip (3, n) and ok (n,) from pivots P (3, 3, n) and legs l (3, n)."""
-    pa, pb, pc = P[0], P[1], P[2]
-    ab = pb - pa
-    d = np.sqrt(ab[0] * ab[0] + ab[1] * ab[1] + ab[2] * ab[2])
-    ex = ab / d
-    ac = pc - pa
-    i = ex[0] * ac[0] + ex[1] * ac[1] + ex[2] * ac[2]
-    t = ac - i * ex
-    j = np.sqrt(t[0] * t[0] + t[1] * t[1] + t[2] * t[2])
-    ey = t / j
-    ez = np.stack([ex[1] * ey[2] - ex[2] * ey[1], ex[2] * ey[0] - ex[0] * ey[2], ex[0] * ey[1] - ex[1] * ey[0]])
-    la2, lb2, lc2 = l[0] * l[0], l[1] * l[1], l[2] * l[2]
-    x = (la2 - lb2 + d * d) / (2 * d)
-    y = (la2 - lc2 + i * i + j * j - 2 * i * x) / (2 * j)
-    h2 = la2 - x * x - y * y
-    ok = h2 >= 0
-    h = np.sqrt(np.maximum(h2, 0.0)) * -np.sign(ez[2])  # branch below the pivot plane
-    return pa + x * ex + y * ey + h * ez, ok
-
-
 def _pivots_c(G, H, z):
     """P (3, 3, n) from line points G (3, 3[, n]), directions H (3, 3), heights z (3, n)."""
     Gc = G if G.ndim == 3 else G[..., None]
     return Gc + H[..., None] * z[:, None, :]
-
-
-def _sequential_c(G, H, cosb, k, zk, l, prior):
-    """Pivot heights (3, n) by the law of cosines from stationary stage k.
-
-    G (3, 3) or (3, 3, n) line points (with the pivot offsets), H (3, 3),
-    cosb (3,) or (3, n), zk (n,), l (3, n), prior (3, n). Returns (z, ok).
-    """
-    n = l.shape[1]
-    Gc = G if G.ndim == 3 else G[..., None]
-    cb = np.asarray(cosb, float)
-    cb = cb if cb.ndim == 2 else cb[:, None]
-    Pk = Gc[k] + H[k][:, None] * zk[None]
-    z = np.empty((3, n))
-    z[k] = zk
-    ok = np.ones(n, dtype=bool)
-    for j in range(3):
-        if j == k:
-            continue
-        c = cb[_pair_index(k, j)]
-        d2 = l[k] * l[k] + l[j] * l[j] - 2 * l[k] * l[j] * c
-        w = Gc[j] - Pk
-        qa = H[j] @ H[j]
-        qb = 2 * (w[0] * H[j, 0] + w[1] * H[j, 1] + w[2] * H[j, 2])
-        qc = w[0] * w[0] + w[1] * w[1] + w[2] * w[2] - d2
-        disc = qb * qb - 4 * qa * qc
-        ok &= disc >= 0
-        sq = np.sqrt(np.maximum(disc, 0.0))
-        q = -0.5 * (qb + np.where(qb >= 0, sq, -sq))
-        with np.errstate(divide="ignore", invalid="ignore"):
-            r1 = q / qa
-            r2 = np.where(q != 0, qc / q, r1)
-        z[j] = np.where(np.abs(r1 - prior[j]) <= np.abs(r2 - prior[j]), r1, r2)
-    return z, ok
 
 
 def _solve3_c(S, r):

@@ -57,6 +57,70 @@ def pivot_points(machine: Machine, z) -> np.ndarray:
 # --------------------------------------------------------------------------
 # Direct model: tip from pivots and legs (thesis eqs 12-22), two forms
 # --------------------------------------------------------------------------
+# Component-first cores: P (3 legs, 3 xyz, n), l (3, n). The (N, ...) functions below
+# wrap them; the Monte-Carlo calls them directly with per-trial geometry.
+def _pair_index(i: int, j: int) -> int:
+    for p, (a, b) in enumerate(PAIRS):
+        if {a, b} == {i, j}:
+            return p
+    raise ValueError((i, j))
+
+
+def _trilat_c(P, l):
+    """Tip (3, n) and ok (n,) from pivots P (3, 3, n) and legs l (3, n)."""
+    pa, pb, pc = P[0], P[1], P[2]
+    ab = pb - pa
+    d = np.sqrt(ab[0] * ab[0] + ab[1] * ab[1] + ab[2] * ab[2])
+    ex = ab / d
+    ac = pc - pa
+    i = ex[0] * ac[0] + ex[1] * ac[1] + ex[2] * ac[2]
+    t = ac - i * ex
+    j = np.sqrt(t[0] * t[0] + t[1] * t[1] + t[2] * t[2])
+    ey = t / j
+    ez = np.stack([ex[1] * ey[2] - ex[2] * ey[1], ex[2] * ey[0] - ex[0] * ey[2], ex[0] * ey[1] - ex[1] * ey[0]])
+    la2, lb2, lc2 = l[0] * l[0], l[1] * l[1], l[2] * l[2]
+    x = (la2 - lb2 + d * d) / (2 * d)
+    y = (la2 - lc2 + i * i + j * j - 2 * i * x) / (2 * j)
+    h2 = la2 - x * x - y * y
+    ok = h2 >= 0
+    h = np.sqrt(np.maximum(h2, 0.0)) * -np.sign(ez[2])  # branch below the pivot plane
+    return pa + x * ex + y * ey + h * ez, ok
+
+
+def _sequential_c(G, H, cosb, k, zk, l, prior):
+    """Pivot heights (3, n) by the law of cosines from stationary stage k.
+
+    G (3, 3) or (3, 3, n) line points (with the pivot offsets), H (3, 3),
+    cosb (3,) or (3, n), zk (n,), l (3, n), prior (3, n). Returns (z, ok).
+    """
+    n = l.shape[1]
+    Gc = G if G.ndim == 3 else G[..., None]
+    cb = np.asarray(cosb, float)
+    cb = cb if cb.ndim == 2 else cb[:, None]
+    Pk = Gc[k] + H[k][:, None] * zk[None]
+    z = np.empty((3, n))
+    z[k] = zk
+    ok = np.ones(n, dtype=bool)
+    for j in range(3):
+        if j == k:
+            continue
+        c = cb[_pair_index(k, j)]
+        d2 = l[k] * l[k] + l[j] * l[j] - 2 * l[k] * l[j] * c
+        w = Gc[j] - Pk
+        qa = H[j] @ H[j]
+        qb = 2 * (w[0] * H[j, 0] + w[1] * H[j, 1] + w[2] * H[j, 2])
+        qc = w[0] * w[0] + w[1] * w[1] + w[2] * w[2] - d2
+        disc = qb * qb - 4 * qa * qc
+        ok &= disc >= 0
+        sq = np.sqrt(np.maximum(disc, 0.0))
+        q = -0.5 * (qb + np.where(qb >= 0, sq, -sq))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            r1 = q / qa
+            r2 = np.where(q != 0, qc / q, r1)
+        z[j] = np.where(np.abs(r1 - prior[j]) <= np.abs(r2 - prior[j]), r1, r2)
+    return z, ok
+
+
 def trilaterate(pivots, legs):
     """Tip T [m] from pivots (N,3,3) and legs (N,3): robust closed form.
 
@@ -68,25 +132,8 @@ def trilaterate(pivots, legs):
     """
     P = np.asarray(pivots, dtype=float)
     l = np.asarray(legs, dtype=float)
-    pa, pb, pc = P[:, 0], P[:, 1], P[:, 2]
-    ab = pb - pa
-    d = np.sqrt(_dot(ab, ab))
-    ex = ab / d[:, None]
-    ac = pc - pa
-    i = _dot(ex, ac)
-    t = ac - i[:, None] * ex
-    j = np.sqrt(_dot(t, t))
-    ey = t / j[:, None]
-    ez = np.cross(ex, ey)
-    la2, lb2, lc2 = l[:, 0] ** 2, l[:, 1] ** 2, l[:, 2] ** 2
-    x = (la2 - lb2 + d * d) / (2 * d)
-    y = (la2 - lc2 + i * i + j * j - 2 * i * x) / (2 * j)
-    h2 = la2 - x * x - y * y
-    ok = h2 >= 0
-    h = np.sqrt(np.maximum(h2, 0.0))
-    down = -np.sign(ez[:, 2])  # pick the root below the pivot plane
-    tip = pa + x[:, None] * ex + y[:, None] * ey + (down * h)[:, None] * ez
-    return tip, ok
+    tip, ok = _trilat_c(P.transpose(1, 2, 0), l.T)
+    return tip.T, ok
 
 
 def trilaterate_thesis(pivots, legs):
@@ -153,34 +200,9 @@ def sequential_pivot_heights(machine: Machine, stationary: int, z_stationary, le
     l = np.atleast_2d(np.asarray(legs, dtype=float))
     n = l.shape[0]
     zk = np.broadcast_to(np.asarray(z_stationary, dtype=float), (n,))
-    prior = np.atleast_2d(np.asarray(z_prior, dtype=float))
-    prior = np.broadcast_to(prior, (n, 3))
-    cb = machine.cos_beta
-    cos_pair = np.empty((3, 3))
-    for p, (i, j) in enumerate(PAIRS):
-        cos_pair[i, j] = cos_pair[j, i] = cb[p]
-    G, H = machine.G, machine.H
-    Pk = G[stationary][None] + zk[:, None] * H[stationary][None]
-    z = np.empty((n, 3))
-    z[:, stationary] = zk
-    ok = np.ones(n, dtype=bool)
-    for j in range(3):
-        if j == stationary:
-            continue
-        d2 = l[:, stationary] ** 2 + l[:, j] ** 2 - 2 * l[:, stationary] * l[:, j] * cos_pair[stationary, j]
-        w = G[j][None] - Pk
-        qa = H[j] @ H[j]
-        qb = 2 * (w @ H[j])
-        qc = _dot(w, w) - d2
-        disc = qb * qb - 4 * qa * qc
-        ok &= disc >= 0
-        sq = np.sqrt(np.maximum(disc, 0.0))
-        q = -0.5 * (qb + np.where(qb >= 0, sq, -sq))
-        with np.errstate(divide="ignore", invalid="ignore"):
-            r1 = q / qa
-            r2 = np.where(q != 0, qc / q, r1)
-        z[:, j] = np.where(np.abs(r1 - prior[:, j]) <= np.abs(r2 - prior[:, j]), r1, r2)
-    return z, ok
+    prior = np.broadcast_to(np.atleast_2d(np.asarray(z_prior, dtype=float)), (n, 3))
+    z, ok = _sequential_c(machine.G, machine.H, machine.cos_beta, stationary, zk, l.T, prior.T)
+    return z.T, ok
 
 
 # --------------------------------------------------------------------------

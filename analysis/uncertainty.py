@@ -412,12 +412,12 @@ def tip_errors(machine: Machine, estimator: str, z0, l0, tip0, d, stationary: in
     if estimator == "trilateration":
         # P = G + eps + H (z0 + dz) with the constant part summed once
         P = (G + H * z0[:, None])[..., None] + eps + H[..., None] * d[0:3][:, None, :]
-        tip, ok = E._trilat_c(P, lm)
+        tip, ok = K._trilat_c(P, lm)
     elif estimator == "sequential":
         beta = beta0[:, None] + d[15:18]
         Ge = G[..., None] + eps
-        zs, ok = E._sequential_c(Ge, H, np.cos(beta), stationary, zm[stationary], lm, zm)
-        tip, ok_t = E._trilat_c(Ge + H[..., None] * zs[:, None, :], lm)
+        zs, ok = K._sequential_c(Ge, H, np.cos(beta), stationary, zm[stationary], lm, zm)
+        tip, ok_t = K._trilat_c(Ge + H[..., None] * zs[:, None, :], lm)
         ok &= ok_t
     elif estimator == "fused":
         beta = beta0[:, None] + d[15:18]

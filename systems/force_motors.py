@@ -198,15 +198,10 @@ def AddForceDrivenMachine(builder, machine, time_step: float, z0, masses: MassEs
     """
     from pydrake.systems.primitives import MatrixGain
 
-    from systems.plant import configuration_from_heights
+    from systems.plant import set_default_configuration
 
     plant, h = AddForceDrivenPlant(builder, machine, time_step, masses, force_limit)
-    cfg = configuration_from_heights(machine, h, z0)
-    for j, q in zip(h.carriage_joints, cfg["carriage"]):
-        j.set_default_translation(float(q))
-    h.ball_joint.set_default_angles(cfg["ball_a"])
-    for j, q in zip(h.slide_joints, cfg["slides"]):
-        j.set_default_translation(float(q))
+    cfg = set_default_configuration(plant, machine, h, z0)
     sel = builder.AddNamedSystem("carriage_state", MatrixGain(carriage_state_selector(plant, h)))
     builder.Connect(plant.get_state_output_port(), sel.get_input_port())
     motors = builder.AddNamedSystem("motors", ForceDrivenStages(

@@ -17,7 +17,9 @@ latency; the carriages follow the chord between updates at the plant step),
 the lasers sample at 750 Hz and publish at the next 1 ms tick, the probe
 samples every 1 ms.
 
-``hardware=True`` builds the hardware station (pyserial adapters): not yet here.
+``hardware=True`` builds the hardware station (pyserial adapters, diagrams/hardware_station.py)
+from the scenario's ``hardware`` URLs; its ``sim.`` truth ports carry NaN unless sim-backed
+emulators run in the same process.
 
 Ports (SI units; every non-``sim.`` port exists with the same name, size and
 kind in the simulated and the hardware station; copied from diagrams/PORTS.md):
@@ -96,12 +98,19 @@ def _initial_heights(scenario: Scenario, machine) -> np.ndarray:
     return np.asarray(z0, dtype=float)
 
 
-def MakeStation(scenario: Scenario = None, hardware: bool = False, plant: str = None):
-    """Build the station Diagram for ``scenario`` (see the module docstring)."""
+def MakeStation(scenario: Scenario = None, hardware: bool = False, plant: str = None, instrument=None):
+    """Build the station Diagram for ``scenario`` (see the module docstring).
+
+    ``instrument(builder, parts)``, if given, is called before the station is built
+    (simulated stations only), with the parts dict: benchmarks and tests add
+    loggers inside the station with it.
+    """
     if scenario is None:
         scenario = default_scenario()
-    if hardware:
-        raise NotImplementedError("hardware station: see hw_interface")
+    if hardware or plant == "hardware":  # pyserial adapters: diagrams/hardware_station.py
+        from diagrams.hardware_station import MakeHardwareStation
+
+        return MakeHardwareStation(scenario)
     plant = scenario.plant if plant is None else plant
     if plant not in PLANTS:
         raise ValueError(f"plant {plant!r}: use one of {', '.join(PLANTS)}")
@@ -163,6 +172,8 @@ def MakeStation(scenario: Scenario = None, hardware: bool = False, plant: str = 
     if plant == "multibody":
         builder.ExportOutput(parts["plant"].get_state_output_port(), "sim.plant_state")
         builder.ExportOutput(parts["scene_graph"].get_query_output_port(), "sim.query_object")
+    if instrument is not None:
+        instrument(builder, dict(parts, motors=motors, lasers=lasers, probe=probe))
     diagram = builder.Build()
     diagram.set_name(f"station_{plant}")
     parts.update(motors=motors, lasers=lasers, probe=probe)

@@ -914,8 +914,15 @@ class ZaberChain:
             st = self._devices[device]
             mid = None
             if st.message_ids:
-                mid = self._next_id
-                self._next_id = self._next_id + 1 if self._next_id < 254 else self._id_first
+                # Skip ids still in use by this device's outstanding (or retired) requests: a long
+                # Move stays outstanding while the keep-alive polls wrap the id space.
+                busy = {r.message_id for r in self._pending if r.device == device}
+                busy |= {r.message_id for r in self._retired if r.device == device}
+                for _ in range(256):
+                    mid = self._next_id
+                    self._next_id = self._next_id + 1 if self._next_id < 254 else self._id_first
+                    if mid not in busy:
+                        break
             raw = encode_message(device, command, data, mid)
             req = ZaberRequest(device, command, data, mid, _reply_command_for(command, data), timeout_s,
                                internal=internal, expected_data=expected_data, poll=poll)
@@ -1191,7 +1198,7 @@ class ZaberChain:
             if r.device != msg.device:
                 continue
             if msg.message_id is not None and r.message_id is not None:
-                if r.message_id == msg.message_id:
+                if r.message_id == msg.message_id and r.reply_command == msg.command:
                     return r
             elif r.reply_command == msg.command:
                 return r

@@ -55,8 +55,8 @@ def test_ports_match_ports_md(stations):
     assert control == control_mb
 
 
-def test_hardware_branch_not_yet():
-    with pytest.raises(NotImplementedError, match="hardware station: see hw_interface"):
+def test_hardware_station_without_urls_is_a_clear_error_before_any_io():
+    with pytest.raises(ValueError, match="no URL for motors"):
         MakeStation(default_scenario(), hardware=True)
 
 

@@ -1,0 +1,708 @@
+"""Adapter LeafSystems: the pyserial drivers behind the ports of the simulated devices.
+
+Each adapter has exactly the ports of its simulated counterpart that the station
+exports (diagrams/PORTS.md), plus a ``fault`` pair the hardware station uses
+internally (not exported, so the two stations' port lists stay equal):
+
+``ZaberStagesAdapter`` (``systems.motors.ZaberStages``)
+    in   position_command (3, m)   absolute pivot heights; a change starts a Move Absolute
+    in   stop (1)                  > 0.5: stop all stages and hold; commands ignored
+    in   interlock (1)             > 0.5: a fault elsewhere (lasers, probe): stop and hold
+                                   until ``reset_faults()``; internal to the station
+    out  position_reported (3, m)  z_min + the stage's position from home (its microstep count)
+    out  status (3)                0 idle, 20 moving, 13 stalled or lost (see below)
+``LaserArrayAdapter`` (``systems.lasers.OptoNcdtLasers``)
+    out  distance (3, m)           latest valid reading r_i (from the start of the measuring
+                                   range: the driver's distance_m), held while invalid
+    out  status (3)                0 valid, else the optoNCDT error code; 16383 no data
+``ProbeAdapter`` (``systems.probe.TouchTriggerProbe``)
+    out  triggered (1)             the debounced probe-line state
+    out  overtravel (1)            1 when the probe line's driver has failed (see below)
+and on every adapter
+    out  fault (1)                 1 once the adapter has latched a driver fault
+    out  fault_detail (abstract)   the ``HardwareFault`` (device, port, what was received) or None
+
+Lifecycle (ros2_control style): the constructor does no I/O (so the ports can be
+checked with no device attached). ``open(timeout)`` opens the driver and
+handshakes; a Drake initialization event calls it when it has not been called
+(``Simulator.Initialize()``) and copies the first samples into the state, so the
+outputs hold real values from t = 0. ``close()`` ends the driver.
+
+Events never block: each driver keeps its latest sample in a background
+thread; a periodic unrestricted update copies ``latest()`` into state (Drake's
+LCM-subscriber pattern) and, for the stages, sends the non-blocking commands.
+All adapters tick on the laser rate (750 Hz; the stages every ``motor_ticks``
+ticks) so that their events share the simulator's steps.
+
+Stages (Zaber Binary, one 9600-baud line for three devices: 6.25 ms per message;
+the driver runs in message-ID mode, a device-mode bit it sets at open, so that a
+completion reply of a Move that a newer Move superseded on its way can never be
+taken for the newer one's):
+a changed element of ``position_command`` marks that stage pending; pending
+targets are sent (oldest first) through a token bucket of ``zaber_burst``
+messages refilled every ``zaber_spacing_s``, which leaves line time for the
+driver's keep-alive polls (a faster stream would only queue on the wire). A
+target outside the travel is rejected without a move, as in simulation. Stop
+bypasses the bucket (one Stop per device). When ``stop`` returns to 0 the command
+then present counts as seen (only a later change moves), as in simulation.
+Status is 20 while a target is pending or a motion request is outstanding, else
+0. ``position_reported`` is the driver's latest position at rest; during a move
+the driver only learns positions from its keep-alive polls (every 0.1 s, plus the
+wire delays), so the adapter dead-reckons the stage's count instead, as the
+stepper itself moves it: a trapezoid (``analysis.stage_model``, the device's
+speed and acceleration settings) from where the count was when the Move reached
+the device (its write time plus the wire time of the messages ahead of it), kept
+honest by every poll (a polled count further than ``track_tolerance`` from what
+the reckoning gives over the window in which the device can have read it re-plans
+the reckoning from that count) and replaced by the exact final position from the
+completion reply.
+A Move whose completion reply was lost is taken as done once a status poll
+answered after it says idle at the target.
+
+Faults (latched until ``reset_faults()``; each names the device, the port and
+what was received, from the driver's exception):
+* stages: any per-device fault of the driver (no answer within the reply timeout:
+  ``DeviceTimeout``/``CorruptReply``; an Error reply; ``StageStalled``: a move
+  ended away from its target or status 13), a lost connection, or an error reply
+  to one of our moves. The faulted stage reports status 13 (the station contract
+  has no "lost" code, and 13 is the code every controller already treats as
+  "this stage cannot be trusted": it stops and faults), and the adapter sends
+  Stop to every device. Corrupt bytes the framer recovered from are counted
+  (``warnings``), not faults.
+* lasers: a stale stream (no bytes for ``laser_stale_s``; also what a failed port
+  looks like). The channel reports status 16383 (not an optoNCDT code: the top of
+  the 14-bit error band, which every reader treats as "no valid measurement").
+  Bytes discarded while resynchronising are counted as warnings.
+* probe: the TP8 interface has no overtravel output, so ``overtravel`` = 1 means
+  the probe line's driver failed (port error, or its poll thread stalled for
+  ``probe_stale_s``): an emergency stop, as a real overtravel is. A relay line has
+  no liveness of its own: a broken wire looks like a probe that never triggers,
+  which the controller catches at the end of each approach.
+
+Detection of a device that stops answering (bounds with the defaults): a stage within
+poll period + reply timeout = 0.1 + 0.2 s, a laser within ``laser_stale_s`` = 0.3 s,
+a stalled probe-line driver within ``probe_stale_s`` = 0.3 s, plus one adapter tick.
+
+Timing: ``LaserArrayAdapter.timing`` records wall time - sim time at every 750 Hz
+event; a real-time simulator is never early, so lateness = that offset minus its
+smallest value: how far the simulation lags the wall clock (see ``_Timing``).
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import LeafSystem
+
+from analysis import stage_model as sm
+from hw_interface.optoncdt import LaserArray, LaserConfig, LaserConversion, StaleStream
+from hw_interface.probe_line import ProbeLine, ProbeLineConfig
+from hw_interface.zaber_binary import (
+    MoveInterrupted,
+    ZaberChain,
+    ZaberChainConfig,
+    ZaberConnectionError,
+    ZaberError,
+)
+
+TICK = 1.0 / 750.0  # the laser rate: every adapter event falls on this grid
+STATUS_IDLE, STATUS_MOVING, STATUS_STALLED = 0.0, 20.0, 13.0
+LASER_NO_DATA = 16383  # lasers.status of a channel whose driver delivers nothing (stale stream)
+LEGS = "abc"
+
+
+@dataclass
+class AdapterConfig:
+    """Timing and fault thresholds of the adapters (SI)."""
+
+    tick: float = TICK  # adapter period [s] (lasers, probe)
+    motor_ticks: int = 4  # stage adapter period = motor_ticks x tick (5.33 ms; the sim's stages: 5 ms)
+    open_timeout: float = 5.0  # each driver's open and handshake [s]
+    zaber_spacing_s: float = 0.0125  # one Move per 12.5 ms on average (2 x the 6.25 ms wire time)
+    zaber_burst: int = 3  # up to one Move per stage back to back
+    zaber_reply_timeout_s: float = 0.2  # an unanswered poll is a dead device: <= poll + this
+    zaber_poll_period_s: float = 0.1
+    settle_s: float = 0.15  # a status poll this long after a Move reflects it
+    zaber_message_s: float = 6 * 10 / 9600  # one 6-byte message at 9600 baud 8N1 [s]
+    track_tolerance: float = 20e-6  # a polled count this far outside the reckoning re-plans it [m]
+    poll_reply_window_s: float = 0.05  # a poll reply may arrive this long after the device read its count
+    laser_stale_s: float = 0.3  # no bytes for this long: the sensor is lost (750 Hz: 225 samples missing)
+    probe_stale_s: float = 0.3  # the probe line not polled for this long: its driver is lost
+    probe_poll_s: float = 0.002  # the relay line's poll period
+    probe_debounce_s: float = 0.002
+
+
+@dataclass
+class HardwareFault:
+    """A latched driver fault: which device, which port, and the driver's message."""
+
+    device: str  # "motors" | "lasers" | "probe"
+    channel: str  # e.g. "stage b (Zaber device 2)", "laser a", "probe line"
+    port: str  # pyserial URL
+    kind: str  # exception class
+    message: str  # the driver's message (names device, port and the bytes received)
+    sim_time: float  # simulated time it was detected [s]
+    wall_time: float  # time.monotonic() when it was detected [s]
+
+    def __str__(self) -> str:
+        return f"{self.device}: {self.channel} on {self.port}: {self.kind}: {self.message}"
+
+
+class _Memory:
+    """Abstract state of an adapter (shallow-copied: fields are replaced, never mutated)."""
+
+    def __deepcopy__(self, memo):
+        return copy.copy(self)
+
+
+class _Timing:
+    """Lateness of the simulator against the wall clock at each event (diagnostics, not state).
+
+    offset_k = wall_k - sim_k at each event. A real-time simulator is never early (it
+    sleeps until the wall clock reaches the next event), so the smallest offset is the
+    on-time baseline and lateness_k = offset_k - min offset. The first event counts
+    from its own offset too (``worst_vs_first_s``).
+    """
+
+    def __init__(self, keep: int = 2_000_000) -> None:
+        self.keep = keep
+        self.reset()
+
+    def reset(self) -> None:
+        self.offsets: list[float] = []
+        self.times: list[float] = []
+
+    def record(self, t: float) -> None:
+        if len(self.offsets) < self.keep:
+            self.offsets.append(time.perf_counter() - t)
+            self.times.append(t)
+
+    def summary(self) -> dict:
+        n = len(self.offsets)
+        if n == 0:
+            return {"events": 0, "worst_lateness_s": math.nan, "mean_lateness_s": math.nan}
+        off = np.asarray(self.offsets)
+        late = off - off.min()
+        k = int(np.argmax(late))
+        edges = np.array([0.5e-3, 1e-3, 2e-3, 5e-3, 10e-3, 20e-3, 50e-3])
+        hist = np.bincount(np.searchsorted(edges, late, side="right"), minlength=8)
+        return {"events": n, "worst_lateness_s": float(late[k]), "worst_at_sim_s": float(self.times[k]),
+                "mean_lateness_s": float(late.mean()), "p99_lateness_s": float(np.quantile(late, 0.99)),
+                "worst_vs_first_s": float((off - off[0]).max()),
+                "events_late_over_1ms": int(np.count_nonzero(late > 1e-3)),
+                "lateness_histogram_ms": dict(zip(["<0.5", "<1", "<2", "<5", "<10", "<20", "<50", ">=50"],
+                                                  hist.tolist()))}
+
+
+class _Adapter(LeafSystem):
+    """Common part: fault ports, initialization event, lifecycle."""
+
+    device = "hardware"
+
+    def __init__(self, period: float, config: AdapterConfig):
+        super().__init__()
+        self.config = config
+        self.period = float(period)
+        self.warnings = 0
+        self._g_fault = self.DeclareDiscreteState(np.zeros(1))
+        self._g_detail = self.DeclareAbstractState(AbstractValue.Make(None))
+        self.DeclareStateOutputPort("fault", self._g_fault)
+        self.DeclareAbstractOutputPort("fault_detail", lambda: AbstractValue.Make(None), self._calc_detail,
+                                       prerequisites_of_calc={self.abstract_state_ticket(self._g_detail)})
+        self.DeclareInitializationUnrestrictedUpdateEvent(self._initialize)
+        self.DeclarePeriodicUnrestrictedUpdateEvent(self.period, 0.0, self._tick)
+
+    # lifecycle ------------------------------------------------------------
+    def open(self, timeout: float | None = None) -> None:
+        raise NotImplementedError
+
+    def close(self) -> None:
+        raise NotImplementedError
+
+    @property
+    def is_open(self) -> bool:
+        raise NotImplementedError
+
+    def reset_faults(self, context=None) -> None:
+        """Clear the driver's sticky faults (and, with a context, the adapter's latched one)."""
+        if context is not None:
+            context.get_mutable_discrete_state(self._g_fault).set_value([0.0])
+            context.get_mutable_abstract_state(self._g_detail).set_value(None)
+
+    # ports -----------------------------------------------------------------
+    def _calc_detail(self, context, out) -> None:
+        out.set_value(context.get_abstract_state(self._g_detail).get_value())
+
+    def fault_of(self, context) -> HardwareFault | None:
+        return context.get_abstract_state(self._g_detail).get_value()
+
+    def _latch(self, state, context, fault: HardwareFault) -> None:
+        state.get_mutable_discrete_state(self._g_fault).set_value([1.0])
+        state.get_mutable_abstract_state(self._g_detail).set_value(fault)
+
+    def _faulted(self, context) -> bool:
+        return context.get_discrete_state(self._g_fault).value()[0] > 0.5
+
+    def _fault(self, channel: str, port: str, err, sim_time: float) -> HardwareFault:
+        kind = type(err).__name__ if isinstance(err, BaseException) else "Fault"
+        return HardwareFault(self.device, channel, port, kind, str(err), float(sim_time), time.monotonic())
+
+    # events ----------------------------------------------------------------
+    def _initialize(self, context, state) -> None:
+        if not self.is_open:
+            self.open(self.config.open_timeout)
+        self._update(context, state, initial=True)
+
+    def _tick(self, context, state) -> None:
+        self._update(context, state, initial=False)
+
+    def _update(self, context, state, initial: bool) -> None:
+        raise NotImplementedError
+
+
+# --------------------------------------------------------------------------------------
+# Stages
+# --------------------------------------------------------------------------------------
+
+
+@dataclass
+class _StageMemory(_Memory):
+    last_cmd: tuple | None = None  # the command last seen (exact floats)
+    latched: bool = False  # stop (or interlock) held
+    interlocked: bool = False
+    pending: tuple = (None, None, None)  # target [m, machine frame] not yet sent
+    pending_since: tuple = (math.inf, math.inf, math.inf)
+    requests: tuple = (None, None, None)  # last Move request per stage (ZaberRequest)
+    targets: tuple = (math.nan, math.nan, math.nan)  # target of the last Move sent [m, machine frame]
+    rejected: tuple = (0, 0, 0)  # Zaber error code of a rejected target (20: out of range)
+    tokens: float = 3.0
+    t_tokens: float = math.nan  # wall time of the last refill
+    line_free: float = -math.inf  # wall time our last message is off the wire (estimate)
+    plans: tuple = (None, None, None)  # dead reckoning of each moving stage's count (see _predict)
+    pos_times: tuple = (math.nan, math.nan, math.nan)  # driver position_time last used to check a plan
+    stops_sent: int = 0
+
+    def __deepcopy__(self, memo):
+        return copy.copy(self)
+
+
+class ZaberStagesAdapter(_Adapter):
+    """Three Zaber stages on one chain behind the ports of ``ZaberStages`` (see the module docstring)."""
+
+    device = "motors"
+
+    def __init__(self, machine, url: str, *, speed: float = 0.0, acceleration: float = 0.0,
+                 config: AdapterConfig | None = None, chain_config: ZaberChainConfig | None = None):
+        config = config if config is not None else AdapterConfig()
+        super().__init__(config.motor_ticks * config.tick, config)
+        st = machine.stage
+        self.url = url
+        self.z_min, self.z_max = float(st.z_min), float(st.z_max)
+        self.step = float(st.microstep)
+        self.speed = float(speed) if speed > 0 else float(st.max_speed)
+        self.accel = float(acceleration) if acceleration > 0 else float(st.max_acceleration)
+        if chain_config is None:
+            # Message ids pair every reply with its request exactly: a streamed Move supersedes
+            # the previous one while that one's completion reply may already be on the wire.
+            chain_config = ZaberChainConfig(reply_timeout_s=config.zaber_reply_timeout_s,
+                                            poll_period_s=config.zaber_poll_period_s,
+                                            travel_m=float(st.z_max - st.z_min), use_message_ids=True)
+        self.chain = ZaberChain(url, (1, 2, 3), chain_config)  # no I/O until open()
+        self.commands_sent = 0
+        self.last_update_wall = math.nan
+        self._g_rep = self.DeclareDiscreteState(np.full(3, math.nan))
+        self._g_status = self.DeclareDiscreteState(np.zeros(3))
+        self._g_mem = self.DeclareAbstractState(AbstractValue.Make(_StageMemory()))
+        self._in_cmd = self.DeclareVectorInputPort("position_command", 3)
+        self._in_stop = self.DeclareVectorInputPort("stop", 1)
+        self._in_lock = self.DeclareVectorInputPort("interlock", 1)
+        self.DeclareStateOutputPort("position_reported", self._g_rep)
+        self.DeclareStateOutputPort("status", self._g_status)
+
+    # lifecycle ------------------------------------------------------------
+    @property
+    def is_open(self) -> bool:
+        return self.chain.is_open
+
+    def open(self, timeout: float | None = None) -> None:
+        """Open the chain (renumber, identify), set the scenario's speed and acceleration."""
+        if self.chain.is_open:
+            return
+        self.chain.open(self.config.open_timeout if timeout is None else timeout)
+        try:
+            self.chain.set_speed(None, self.speed)
+            self.chain.set_acceleration(None, self.accel)
+            t_end = time.monotonic() + 1.0
+            while any(math.isnan(s.position_m) for s in self.chain.latest().stages):  # first poll
+                if time.monotonic() > t_end:
+                    break
+                time.sleep(0.01)
+        except BaseException:
+            self.chain.close()
+            raise
+
+    def close(self) -> None:
+        self.chain.close()
+
+    def reset_faults(self, context=None) -> None:
+        self.chain.clear_faults()
+        super().reset_faults(context)
+        if context is not None:
+            mem = copy.copy(context.get_abstract_state(self._g_mem).get_value())
+            mem.interlocked = False
+            mem.requests = (None, None, None)
+            context.get_mutable_abstract_state(self._g_mem).set_value(mem)
+
+    def positions(self) -> np.ndarray:
+        """Latest stage heights in the machine frame [m] (NaN unknown), straight from the driver."""
+        return np.array([self.z_min + s.position_m for s in self.chain.latest().stages])
+
+    def stop_all(self) -> None:
+        """Send Stop to every device now (non-blocking; for shutdown paths)."""
+        if self.chain.is_open:
+            for d in (1, 2, 3):
+                try:
+                    self.chain.send_stop(d)
+                except ZaberError:
+                    pass
+
+    # update ---------------------------------------------------------------
+    def _stage_fault(self, snap, mem):
+        """(stage index or -1 for the chain, fault) of the first fatal fault, else None."""
+        for i, s in enumerate(snap.stages):
+            if s.fault is not None:
+                return i, s.fault
+        for i, req in enumerate(mem.requests):
+            if req is not None and req.done() and req.error is not None and not isinstance(
+                    req.error, MoveInterrupted):
+                return i, req.error
+        if not snap.is_open:
+            return -1, ZaberConnectionError(f"{self.url} is closed", port=self.url)
+        if isinstance(snap.fault, ZaberConnectionError):
+            return -1, snap.fault
+        return None
+
+    def _send_stops(self, mem, rep=None) -> None:
+        self.stop_all()
+        if rep is not None:
+            now = time.monotonic()
+            for i in range(3):
+                if mem.plans[i] is not None:
+                    self._start_plan(mem, i, None, rep, now)
+        mem.stops_sent += 1
+        mem.pending = (None, None, None)
+        mem.pending_since = (math.inf, math.inf, math.inf)
+
+    def _update(self, context, state, initial: bool) -> None:
+        t = context.get_time()
+        mem = copy.copy(context.get_abstract_state(self._g_mem).get_value())
+        snap = self.chain.latest()
+        now = time.monotonic()
+        self.last_update_wall = now  # diagnostics: when the outputs were last computed
+        rep = list(context.get_discrete_state(self._g_rep).value())
+        for i, s in enumerate(snap.stages):
+            if math.isfinite(s.position_m):
+                rep[i] = self.z_min + s.position_m
+        if mem.last_cmd is None:  # first event: the present positions count as the command seen
+            mem.last_cmd = tuple(rep)
+        faulted = self._faulted(context)
+        status = [STATUS_IDLE] * 3
+        new_fault = None
+        if snap.frame_errors:
+            self.warnings = snap.frame_errors
+        if not faulted:
+            found = self._stage_fault(snap, mem)
+            if found is not None:
+                i, err = found
+                dev = f"stage {LEGS[i]} (Zaber device {i + 1})" if i >= 0 else "Zaber chain"
+                new_fault = self._fault(dev, self.url, err, t)
+                self._latch(state, context, new_fault)
+                faulted = True
+                self._send_stops(mem, rep)
+        stop = self._in_stop.HasValue(context) and self._in_stop.Eval(context)[0] > 0.5
+        lock = self._in_lock.HasValue(context) and self._in_lock.Eval(context)[0] > 0.5
+        cmd = tuple(float(v) for v in self._in_cmd.Eval(context)) if self._in_cmd.HasValue(context) else None
+        hold = stop or lock or mem.interlocked or faulted
+        if hold:
+            if not mem.latched:
+                mem.latched = True
+                if not faulted or new_fault is None:
+                    self._send_stops(mem, rep)
+            if lock:
+                mem.interlocked = True
+            if cmd is not None:
+                mem.last_cmd = cmd
+        else:
+            if mem.latched:
+                mem.latched = False
+                if cmd is not None:
+                    mem.last_cmd = cmd  # the command present when the stop drops counts as seen
+            elif cmd is not None and cmd != mem.last_cmd:
+                pend, since, rej = list(mem.pending), list(mem.pending_since), list(mem.rejected)
+                for i in range(3):
+                    if cmd[i] != mem.last_cmd[i]:
+                        if self.z_min - 1e-12 <= cmd[i] <= self.z_max + 1e-12:
+                            pend[i] = cmd[i]
+                            since[i] = min(since[i], t)
+                            rej[i] = 0
+                        else:
+                            rej[i] = 20  # Zaber error 20: absolute position out of range (not sent)
+                mem.pending, mem.pending_since, mem.rejected = tuple(pend), tuple(since), tuple(rej)
+                mem.last_cmd = cmd
+        # status
+        if self._send_pending(mem, rep, now):
+            snap = self.chain.latest()  # the new requests are outstanding: the stages are busy
+        f = (new_fault or self.fault_of(context)) if faulted else None
+        plans, pos_times = list(mem.plans), list(mem.pos_times)
+        for i, s in enumerate(snap.stages):
+            req = mem.requests[i]
+            if f is not None and (f.channel.startswith(f"stage {LEGS[i]}") or f.channel == "Zaber chain"):
+                status[i] = STATUS_STALLED  # lost or failed: the cause is in fault_detail
+                continue
+            if mem.pending[i] is not None:
+                status[i] = STATUS_MOVING
+            elif s.busy:
+                done = (req is not None and s.status == 0 and s.status_time > req.sent_time + self.config.settle_s
+                        and abs(self.z_min + s.position_m - mem.targets[i]) <= 0.51 * self.step)
+                status[i] = STATUS_IDLE if done else STATUS_MOVING
+            elif s.status == 13:
+                status[i] = STATUS_STALLED
+            plan = plans[i]
+            if status[i] != STATUS_MOVING or plan is None or not math.isfinite(s.position_m):
+                plans[i] = None  # at rest (or unknown): the driver's position is the count
+                continue
+            if s.position_time > pos_times[i] if math.isfinite(pos_times[i]) else math.isfinite(s.position_time):
+                pos_times[i] = s.position_time  # a fresh poll: check the reckoning against it
+                meas = self.z_min + s.position_m
+                # The device read its count between the reply's arrival minus one message and
+                # minus the replies queued ahead of it on the 9600-baud line (a poll round).
+                t_hi = s.position_time - self.config.zaber_message_s
+                t_lo = s.position_time - self.config.poll_reply_window_s
+                p_lo, p_hi = _predict(plan, t_lo)[0], _predict(plan, t_hi)[0]
+                tol = self.config.track_tolerance
+                if not min(p_lo, p_hi) - tol <= meas <= max(p_lo, p_hi) + tol:  # re-plan from the count
+                    v_hi = _predict(plan, t_hi)[1]
+                    durs, accs = sm.plan_move(meas, v_hi, plan[5], *self._speed_accel(i))
+                    plan = plans[i] = (t_hi, meas, v_hi, tuple(durs), tuple(accs), plan[5])
+            p = _predict(plan, now)[0]
+            rep[i] = self.z_min + round((p - self.z_min) / self.step) * self.step
+        mem.plans, mem.pos_times = tuple(plans), tuple(pos_times)
+        state.get_mutable_discrete_state(self._g_rep).set_value(rep)
+        state.get_mutable_discrete_state(self._g_status).set_value(status)
+        state.get_mutable_abstract_state(self._g_mem).set_value(mem)
+
+    def _start_plan(self, mem, i: int, target: float | None, rep, now: float) -> None:
+        """Dead reckoning of stage i from when our message reaches it (target None: Stop)."""
+        cfg = self.config
+        t_arrive = max(now, mem.line_free) + cfg.zaber_message_s
+        mem.line_free = t_arrive
+        plans = list(mem.plans)
+        if plans[i] is not None:
+            p, v = _predict(plans[i], t_arrive)
+        else:
+            p, v = rep[i], 0.0
+        if not math.isfinite(p):
+            plans[i] = None
+        else:
+            speed, accel = self._speed_accel(i)
+            if target is None:  # Stop: decelerate to rest
+                target = p + v * abs(v) / (2.0 * accel)
+            durs, accs = sm.plan_move(p, v, target, speed, accel)
+            plans[i] = (t_arrive, p, v, tuple(durs), tuple(accs), target)
+        mem.plans = tuple(plans)
+
+    def _speed_accel(self, i: int) -> tuple[float, float]:
+        """The device's speed and acceleration settings (as read back at open) [m/s, m/s^2]."""
+        speed, accel = self.chain.speed(i + 1), self.chain.acceleration(i + 1)
+        speed = speed if math.isfinite(speed) and speed > 0 else self.speed
+        accel = accel if math.isfinite(accel) and accel > 0 else self.accel
+        return speed, accel
+
+    def _send_pending(self, mem, rep, now: float) -> bool:
+        """Send pending Moves within the line budget; True if any was sent."""
+        if all(p is None for p in mem.pending):
+            return False
+        cfg = self.config
+        if math.isnan(mem.t_tokens):
+            mem.tokens, mem.t_tokens = float(cfg.zaber_burst), now
+        else:
+            mem.tokens = min(float(cfg.zaber_burst), mem.tokens + (now - mem.t_tokens) / cfg.zaber_spacing_s)
+            mem.t_tokens = now
+        pend, since, reqs, targets = (list(mem.pending), list(mem.pending_since), list(mem.requests),
+                                      list(mem.targets))
+        order = sorted((i for i in range(3) if pend[i] is not None), key=lambda i: since[i])
+        sent = False
+        for i in order:
+            if mem.tokens < 1.0:
+                break
+            try:
+                reqs[i] = self.chain.send_move_absolute(i + 1, pend[i] - self.z_min)
+            except ZaberError as e:  # the port failed: surfaces through the request
+                reqs[i] = _FailedRequest(e)
+            zq = self.z_min + round((pend[i] - self.z_min) / self.step) * self.step
+            self._start_plan(mem, i, zq, rep, now)
+            targets[i] = pend[i]
+            pend[i], since[i] = None, math.inf
+            mem.tokens -= 1.0
+            self.commands_sent += 1
+            sent = True
+        mem.pending, mem.pending_since, mem.requests, mem.targets = (tuple(pend), tuple(since), tuple(reqs),
+                                                                     tuple(targets))
+        return sent
+
+
+def _predict(plan, t: float):
+    """(position, velocity) of a dead-reckoning plan (t0, p0, v0, durs, accs, p_end) at wall time t."""
+    t0, p0, v0, durs, accs, pend = plan
+    p, v, _, _ = sm.eval_plan(max(0.0, t - t0), p0, v0, durs, accs, pend)
+    return p, v
+
+
+class _FailedRequest:
+    """Stands in for a request that could not be written."""
+
+    sent_time = -math.inf
+
+    def __init__(self, error):
+        self.error = error
+
+    def done(self) -> bool:
+        return True
+
+
+# --------------------------------------------------------------------------------------
+# Lasers
+# --------------------------------------------------------------------------------------
+
+
+class LaserArrayAdapter(_Adapter):
+    """Three optoNCDT 1302 sensors behind the ports of ``OptoNcdtLasers`` (see the module docstring)."""
+
+    device = "lasers"
+
+    def __init__(self, machine, urls, *, config: AdapterConfig | None = None, laser_config: LaserConfig | None = None):
+        config = config if config is not None else AdapterConfig()
+        super().__init__(config.tick, config)
+        if len(urls) != 3:
+            raise ValueError(f"three laser URLs (a, b, c) needed, got {len(urls)}")
+        self.urls = list(urls)
+        if laser_config is None:  # the machine's sensor: its measuring range sets the conversion
+            conv = LaserConversion(measuring_range_m=float(machine.laser.measuring_range))
+            laser_config = LaserConfig(conversion=conv, stale_after_s=config.laser_stale_s)
+        self.laser_config = laser_config
+        self.array = LaserArray(self.urls, laser_config)  # no I/O until open()
+        self.timing = _Timing()
+        self._g_dist = self.DeclareDiscreteState(np.zeros(3))
+        self._g_status = self.DeclareDiscreteState(np.full(3, float(LASER_NO_DATA)))
+        self.DeclareStateOutputPort("distance", self._g_dist)
+        self.DeclareStateOutputPort("status", self._g_status)
+
+    @property
+    def is_open(self) -> bool:
+        return all(s.is_open for s in self.array.sensors)
+
+    def open(self, timeout: float | None = None) -> None:
+        if self.is_open:
+            return
+        self.array.open(self.config.open_timeout if timeout is None else timeout)
+        for s in self.array.sensors:
+            s.clear_faults()  # opening mid-stream discards at most one byte: not a fault
+
+    def close(self) -> None:
+        self.array.close()
+
+    def reset_faults(self, context=None) -> None:
+        for s in self.array.sensors:
+            s.clear_faults()
+        super().reset_faults(context)
+
+    def _update(self, context, state, initial: bool) -> None:
+        t = context.get_time()
+        if not initial:
+            self.timing.record(t)
+        samples = self.array.latest()
+        dist = list(context.get_discrete_state(self._g_dist).value())
+        status = [0.0, 0.0, 0.0]
+        faulted = self._faulted(context)
+        warn = 0
+        for i, s in enumerate(samples):
+            warn += s.discarded_bytes
+            if s.stale:
+                status[i] = float(LASER_NO_DATA)
+                if not faulted:
+                    err = s.fault if s.fault is not None else StaleStream("stale", port=s.port, channel=i)
+                    self._latch(state, context, self._fault(f"laser {LEGS[i]}", s.port, err, t))
+                    faulted = True
+            elif s.error_code is not None:
+                status[i] = float(s.error_code)
+            elif s.digital >= 0:
+                dist[i] = s.distance_m
+            else:
+                status[i] = float(LASER_NO_DATA)
+        self.warnings = warn
+        if faulted:  # a lost sensor stays lost until reset_faults()
+            f = state.get_abstract_state(self._g_detail).get_value()
+            if f is not None:
+                status[LEGS.index(f.channel[-1])] = float(LASER_NO_DATA)
+        state.get_mutable_discrete_state(self._g_dist).set_value(dist)
+        state.get_mutable_discrete_state(self._g_status).set_value(status)
+
+
+# --------------------------------------------------------------------------------------
+# Probe
+# --------------------------------------------------------------------------------------
+
+
+class ProbeAdapter(_Adapter):
+    """The TP8 probe line behind the ports of ``TouchTriggerProbe`` (see the module docstring)."""
+
+    device = "probe"
+
+    def __init__(self, url: str, *, config: AdapterConfig | None = None, line_config: ProbeLineConfig | None = None):
+        config = config if config is not None else AdapterConfig()
+        super().__init__(config.tick, config)
+        self.url = url
+        self.line = ProbeLine(url, line_config if line_config is not None else
+                              ProbeLineConfig(poll_period_s=config.probe_poll_s,
+                                              debounce_s=config.probe_debounce_s))  # no I/O until open()
+        self._g_trig = self.DeclareDiscreteState(np.zeros(1))
+        self._g_over = self.DeclareDiscreteState(np.zeros(1))
+        self.DeclareStateOutputPort("triggered", self._g_trig)
+        self.DeclareStateOutputPort("overtravel", self._g_over)
+
+    @property
+    def is_open(self) -> bool:
+        return self.line.is_open
+
+    def open(self, timeout: float | None = None) -> None:
+        if not self.line.is_open:
+            self.line.open(self.config.open_timeout if timeout is None else timeout)
+
+    def close(self) -> None:
+        self.line.close()
+
+    def reset_faults(self, context=None) -> None:
+        self.line.clear_faults()
+        super().reset_faults(context)
+
+    def _update(self, context, state, initial: bool) -> None:
+        t = context.get_time()
+        snap = self.line.latest()
+        faulted = self._faulted(context)
+        if not faulted:
+            err = snap.fault
+            if err is None and not self.line.is_open:
+                err = f"probe line {self.url} is closed"
+            elif err is None and time.monotonic() - snap.time > self.config.probe_stale_s:
+                err = (f"probe line {self.line.config.input_line} on {self.url} not polled for "
+                       f"{time.monotonic() - snap.time:.2f} s (driver stalled); last raw level {snap.raw}")
+            if err is not None:
+                self._latch(state, context, self._fault("probe line", self.url, err, t))
+                faulted = True
+        state.get_mutable_discrete_state(self._g_trig).set_value([1.0 if snap.triggered else 0.0])
+        state.get_mutable_discrete_state(self._g_over).set_value([1.0 if faulted else 0.0])

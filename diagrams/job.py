@@ -12,6 +12,9 @@ writes into ``out_dir``:
 * ``sphere.png``       the measured points, fitted sphere and residuals,
 * ``replay.html``      (``meshcat=True``) a self-contained Meshcat replay.
 
+``benchmarks()`` (``microcmm bench --only job``) measures the job's real-time
+factor against the bare plant and the plant alone replaying the job's inputs.
+
 The controller connects only to station ports; the true tip
 (``sim.tip_position``) goes only to the logger, for the error columns.
 
@@ -187,11 +190,12 @@ def resolve_estimator(job: JobSpec) -> str:
 
 
 def build_job_diagram(scenario: Scenario, out_dir=None, plant: str | None = None, interpose=None,
-                      replay_log: bool = False) -> JobParts:
+                      replay_log: bool = False, instrument=None) -> JobParts:
     """Build the application diagram.
 
     ``interpose(builder, station) -> {port name: OutputPort}`` may replace any of
     the station outputs the controller reads (tests use it to inject faults).
+    ``instrument`` goes to ``MakeStation`` (loggers inside the station).
     """
     from diagrams.station import MakeStation
 
@@ -199,7 +203,7 @@ def build_job_diagram(scenario: Scenario, out_dir=None, plant: str | None = None
     machine = load_machine(scenario.machine)
     geom = sphere_targets(scenario, machine, job)
     builder = DiagramBuilder()
-    station = builder.AddNamedSystem("station", MakeStation(scenario, plant=plant))
+    station = builder.AddNamedSystem("station", MakeStation(scenario, plant=plant, instrument=instrument))
     src = {name: station.GetOutputPort(name) for name in STATION_OUTPUTS}
     if interpose is not None:
         src.update(interpose(builder, station) or {})
@@ -558,3 +562,120 @@ def write_replay(parts: JobParts, res: JobResult, path: Path, logs):
     meshcat.StopRecording()
     meshcat.PublishRecording()
     Path(path).write_text(meshcat.StaticHtml())
+
+
+# --------------------------------------------------------------------------
+# Benchmarks
+# --------------------------------------------------------------------------
+def _zoh_of_log(times, data, period: float, h: float):
+    """The held input a discrete consumer (step h) saw, from a log taken every ``period``.
+
+    A periodic log entry at t_k is taken before the updates at t_k, so it holds the
+    value in force on (t_k - period, t_k]: hold it from t_k - period + h / 2 on.
+    """
+    from pydrake.trajectories import PiecewisePolynomial
+
+    t = np.asarray(times, float)
+    breaks = np.r_[t - period + 0.5 * h, t[-1] + 0.5 * h + period]
+    return PiecewisePolynomial.ZeroOrderHold(breaks, np.hstack([data, data[:, -1:]]))
+
+
+def benchmarks(n_points: int = 3, slice_s: float = 0.5, scenario: Scenario = None) -> dict:
+    """Real-time factors of the closed-loop job against the bare plant, in one run.
+
+    The measurement job (``n_points`` points of the default scenario on the
+    multibody plant, 1 ms step; about 25 s simulated for 3 points) runs in slices
+    of ``slice_s`` simulated seconds; after each slice the bare plant
+    (``systems.plant.MakeBarePlantDiagram``: carriages held, no Python systems)
+    advances as far, so both see the same machine load. Factors are simulated
+    time over this process's CPU time.
+
+    * ``job_rtf``, ``bare_plant_rtf``, ``job_vs_bare`` (target: >= 0.6);
+    * ``job_plant_replay_rtf``: the same plant alone, fed the plant inputs the job
+      produced (stage command line and gravity feed-forward, logged in the job and
+      replayed by C++ sources; ``replay_exact`` says the plant state matched the
+      job's bit for bit): the physics of the job's motion, with no devices,
+      controller or Python. ``job_vs_replay`` is the share of the job's time that
+      the plant's own physics takes; ``replay_vs_bare`` is the bound on
+      ``job_vs_bare`` with zero overhead.
+    * ``multibody_station_rtf``, ``bare_plant_moving_rtf`` from ``diagrams.station.benchmarks``.
+    """
+    from pydrake.systems.framework import DiagramBuilder as _Builder
+    from pydrake.systems.primitives import LogVectorOutput, TrajectorySource
+
+    from diagrams import station as station_mod
+    from diagrams.scenario import load_scenario
+    from systems import plant as plant_mod
+    from systems.motors import TimeLinearCarriages
+
+    sc = scenario if scenario is not None else load_scenario(None, [f"job.n_points={int(n_points)}", "plant=multibody"])
+    machine = load_machine(sc.machine)
+    logs = {}
+
+    def instrument(builder, parts):  # log the plant's inputs at their update periods
+        logs["motors"] = parts["motors"]
+        for key, system, port in (("interp", parts["motors"], "true_interp"),
+                                  ("ff", parts["feed_forward"], "actuation")):
+            logs[key] = (LogVectorOutput(system.GetOutputPort(port), builder, system.period), system.period)
+
+    parts = build_job_diagram(sc, None, plant="multibody", instrument=instrument)
+    sim = Simulator(parts.diagram)
+    ctx = sim.get_mutable_context()
+    cctx = parts.controller.GetMyContextFromRoot(ctx)
+    bare = Simulator(plant_mod.MakeBarePlantDiagram(sc, machine))
+    sim.Initialize()
+    bare.Initialize()
+    t_limit = sc.job.max_sim_time if sc.job.max_sim_time > 0 else _estimate_duration(sc.job, parts.geometry)
+    cpu_job = cpu_bare = 0.0
+    t = 0.0
+    status = parts.controller.GetOutputPort("status").Eval(cctx)
+    while t < t_limit and not (status.done or status.failed):
+        t = min(t + slice_s, t_limit)
+        c0 = time.process_time()
+        sim.AdvanceTo(t)
+        c1 = time.process_time()
+        bare.AdvanceTo(t)
+        c2 = time.process_time()
+        cpu_job += c1 - c0
+        cpu_bare += c2 - c1
+        status = parts.controller.GetOutputPort("status").Eval(cctx)
+    t_job = ctx.get_time()
+
+    # The plant alone, replaying the job's plant inputs.
+    h = sc.time_step
+    sctx = parts.station.GetMyContextFromRoot(ctx)
+    b = _Builder()
+    plant, _, handles, _, _ = plant_mod._build_plant(b, sc, machine, logs["motors"].initial_true_heights())
+    src = {}
+    for key in ("interp", "ff"):
+        logger, period = logs[key]
+        log = logger.GetLog(logger.GetMyContextFromRoot(ctx))
+        src[key] = b.AddSystem(TrajectorySource(_zoh_of_log(log.sample_times(), log.data(), period, h)))
+    line = b.AddSystem(TimeLinearCarriages(handles.line_norms))
+    b.Connect(src["interp"].get_output_port(), line.get_input_port())
+    b.Connect(line.get_output_port(), plant.get_desired_state_input_port(handles.instance))
+    b.Connect(src["ff"].get_output_port(), plant.get_actuation_input_port(handles.instance))
+    replay_diagram = b.Build()
+    replay = Simulator(replay_diagram)
+    replay.Initialize()
+    c0 = time.process_time()
+    replay.AdvanceTo(t_job)
+    cpu_replay = time.process_time() - c0
+    x_job = parts.station.GetOutputPort("sim.plant_state").Eval(sctx)
+    x_rep = plant.get_state_output_port().Eval(plant.GetMyContextFromRoot(replay.get_context()))
+
+    st = station_mod.benchmarks(duration=1.0, repeats=3, scenario=sc)
+    out = {
+        "time_step": h, "n_points": len(parts.geometry.targets), "job_done": bool(status.done),
+        "sim_time": t_job,
+        "job_rtf": t_job / cpu_job,
+        "bare_plant_rtf": t_job / cpu_bare,
+        "job_plant_replay_rtf": t_job / cpu_replay,
+        "replay_exact": bool(np.array_equal(x_job, x_rep)),
+        "multibody_station_rtf": st["multibody_station_rtf"],
+        "bare_plant_moving_rtf": st["bare_plant_moving_rtf"],
+    }
+    out["job_vs_bare"] = out["job_rtf"] / out["bare_plant_rtf"]
+    out["job_vs_replay"] = out["job_rtf"] / out["job_plant_replay_rtf"]
+    out["replay_vs_bare"] = out["job_plant_replay_rtf"] / out["bare_plant_rtf"]
+    return out

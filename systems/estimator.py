@@ -24,6 +24,7 @@ them only when it needs a reading.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -110,24 +111,26 @@ class TipEstimator(LeafSystem):
         self._wmemo = LaserWindow()
 
     def _update(self, context, discrete_state):
-        x = context.get_discrete_state(self._g).get_value().copy()
-        z = self._in_z.Eval(context)
-        r = self._in_r.Eval(context)
-        s = self._in_s.Eval(context)
+        # Plain floats (the window is 29 numbers; numpy calls cost more than the arithmetic).
+        x = context.get_discrete_state(self._g).get_value().tolist()
+        z = self._in_z.Eval(context).tolist()
+        r = self._in_r.Eval(context).tolist()
+        s = self._in_s.Eval(context).tolist()
         n = self.n_average
-        if np.any(s != 0) or not np.all(np.isfinite(r)):
+        if s[0] != 0 or s[1] != 0 or s[2] != 0 or not (
+                math.isfinite(r[0]) and math.isfinite(r[1]) and math.isfinite(r[2])):
             x[0] = 0.0
-            x[2:5] = np.nan
+            x[2] = x[3] = x[4] = math.nan
         else:
-            if not np.array_equal(x[2:5], z):  # stages moved (or first sample): restart the window
-                x[0] = 0.0
+            if not (x[2] == z[0] and x[3] == z[1] and x[4] == z[2]):  # stages moved (or first sample):
+                x[0] = 0.0  # restart the window
                 x[1] = 0.0
                 x[2:5] = z
             head = int(x[1])
             x[5 + 3 * head:8 + 3 * head] = r
-            x[1] = (head + 1) % n
+            x[1] = float((head + 1) % n)
             x[0] = min(x[0] + 1.0, n)
-        discrete_state.get_mutable_vector(self._g).SetFromVector(x)
+        discrete_state.get_mutable_value(self._g)[:] = x
 
     def window(self, context) -> LaserWindow:
         x = context.get_discrete_state(self._g).get_value()

@@ -53,9 +53,11 @@ travels to z_min, where the home sensor re-references the count (the errors
 accumulated so far are cleared). Errors are seeded from ``random_seed``.
 """
 import numpy as np
-from pydrake.systems.framework import LeafSystem
+from pydrake.systems.framework import EventStatus, LeafSystem
 
 from analysis import stage_model as sm
+
+_DID_NOTHING = EventStatus.DidNothing()
 
 # Internal state fields per stage (stage-major: index = stage * K + field).
 (T0,  # plan start time
@@ -316,7 +318,7 @@ class ZaberStages(LeafSystem):
                                             and cmd[2] == xv[2 * K + LASTCMD]))
         new_zab = zab is not None and zab[0] != xv[LASTSEQ]
         if xv[ACTIVE] == 0.0 and stop == latched and not new_cmd and not new_zab:
-            return  # fast path: nothing moving and nothing new (no state is written)
+            return _DID_NOTHING  # fast path: nothing moving and nothing new (no state is written)
         x = xv.tolist()
         t = context.get_time()
         dirty = False

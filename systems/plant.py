@@ -50,6 +50,9 @@ from analysis import kinematics
 G_ACC = 9.81
 KP = 1.0e7  # carriage PD stiffness [N/m] (lead screw + nut + bearings; estimate)
 KD = 2.0e4  # carriage PD damping [N s/m] (about critical for ~3 kg reflected mass)
+# Lasers of the multibody station: ticks of leg history folded in per Python update
+# (``OptoNcdtLasers`` history mode; 0 = one Python update per plant step).
+LASER_HISTORY = 10
 
 
 @dataclass
@@ -400,6 +403,7 @@ class GravityFeedForward(_leaf_system()):
         super().__init__()
         self._plant = plant
         self._h = handles
+        self.period = float(period)
         self._ctx = plant.CreateDefaultContext()
         self._nq = plant.num_positions()
         self._in = self.DeclareVectorInputPort("plant_state", plant.num_multibody_states())
@@ -413,26 +417,12 @@ class GravityFeedForward(_leaf_system()):
     def _update(self, context, discrete_state):
         q = self._in.Eval(context)[:self._nq]
         if np.max(np.abs(q - context.get_discrete_state(self._g_q).get_value())) < 1e-6:
-            return
+            from pydrake.systems.framework import EventStatus
+
+            return EventStatus.DidNothing()
         self._plant.SetPositions(self._ctx, q)
         discrete_state.get_mutable_vector(self._g).SetFromVector(static_actuation(self._plant, self._ctx, self._h))
         discrete_state.get_mutable_vector(self._g_q).SetFromVector(q)
-
-
-class TipPosition(_leaf_system()):
-    """sim.tip_position from the plant's body poses (the tetrahedron's origin)."""
-
-    def __init__(self, plant, body):
-        super().__init__()
-        from pydrake.common.value import AbstractValue
-        from pydrake.math import RigidTransform
-
-        self._index = int(body.index())
-        self._in = self.DeclareAbstractInputPort("body_poses", AbstractValue.Make([RigidTransform()]))
-        self.DeclareVectorOutputPort("tip_position", 3, self._calc)
-
-    def _calc(self, context, out):
-        out.SetFromVector(self._in.Eval(context)[self._index].translation())
 
 
 def _selection(rows, nx):
@@ -451,15 +441,20 @@ def _build_plant(builder, scenario, machine, z_true0, masses=None):
     return plant, scene_graph, h, cfg, u0
 
 
-def AddMultibodyStation(builder, scenario, machine, z0) -> dict:
-    """Plant + devices of the multibody station; returns the parts (ports to export)."""
+def AddMultibodyStation(builder, scenario, machine, z0, laser_history: int = None) -> dict:
+    """Plant + devices of the multibody station; returns the parts (ports to export).
+
+    ``laser_history``: the lasers' history mode (default ``LASER_HISTORY``; 0 = one
+    Python update per plant step; both give the same readings).
+    """
     from pydrake.systems.primitives import MatrixGain
 
-    from systems.lasers import OptoNcdtLasers
+    from systems.lasers import LegsHistory, OptoNcdtLasers
     from systems.motors import TimeLinearCarriages, ZaberStages
     from systems.probe import TouchTriggerProbe
 
     dev = scenario.devices
+    laser_history = LASER_HISTORY if laser_history is None else int(laser_history)
     motors = builder.AddNamedSystem("motors", ZaberStages(
         machine, scenario.components, dev.motors, scenario.random_seed, z0,
         static_load=static_stage_loads(machine)))
@@ -486,8 +481,14 @@ def AddMultibodyStation(builder, scenario, machine, z0) -> dict:
 
     lasers = builder.AddNamedSystem("lasers", OptoNcdtLasers(
         machine, scenario.components, dev.lasers, scenario.random_seed, initial_legs=cfg["slides"],
-        tick=scenario.time_step))
-    builder.Connect(legs.get_output_port(), lasers.get_input_port(0))
+        tick=scenario.time_step, history=laser_history))
+    if laser_history:
+        # The legs of the last ticks in C++; the lasers fold them in when read (same samples).
+        history = builder.AddNamedSystem("legs_history", LegsHistory(laser_history, scenario.time_step))
+        builder.Connect(legs.get_output_port(), history.get_input_port())
+        builder.Connect(history.get_output_port(), lasers.get_input_port(0))
+    else:
+        builder.Connect(legs.get_output_port(), lasers.get_input_port(0))
 
     from diagrams.station import max_tip_speed
 
@@ -499,8 +500,8 @@ def AddMultibodyStation(builder, scenario, machine, z0) -> dict:
     builder.Connect(scene_graph.get_query_output_port(), probe.get_input_port(0))
     # Rings need the ball's pose: the probe reads it from the query object too.
 
-    tip = builder.AddNamedSystem("tip_position", TipPosition(plant, h.bodies["tetrahedron"]))
-    builder.Connect(plant.get_body_poses_output_port(), tip.get_input_port(0))
+    # sim.tip_position: the stylus ball's SceneGraph pose (registered at the tetrahedron's
+    # origin), from the probe (no Python system of its own: each costs at every step).
 
     meshcat = None
     if scenario.meshcat:
@@ -509,7 +510,7 @@ def AddMultibodyStation(builder, scenario, machine, z0) -> dict:
         meshcat = StartMeshcat()
         MeshcatVisualizer.AddToBuilder(builder, scene_graph, meshcat)
     return dict(plant=plant, scene_graph=scene_graph, handles=h, motors=motors, lasers=lasers, probe=probe,
-                feed_forward=ff, tip_port=tip.get_output_port(0), carriage_port=carriage.get_output_port(),
+                feed_forward=ff, tip_port=probe.GetOutputPort("tip_position"), carriage_port=carriage.get_output_port(),
                 initial_configuration=cfg, meshcat=meshcat)
 
 

@@ -10,6 +10,9 @@ out  overtravel (1)         1 while the stylus is beyond its overtravel: an
                             emergency stop (not latched here: the controller latches)
 out  signed_distance (1, m) ball surface to the nearest workpiece (diagnostic;
                             negative = stylus deflection); not a station port
+out  tip_position (3, m)    the stylus ball's centre (analytic mode: from tip_pose;
+                            query mode: its SceneGraph pose); the multibody station's
+                            ``sim.tip_position`` (computed when read, no event)
 
 Model (Appendix D-1). The stylus ball (radius ``probe.stylus_ball_radius``) is
 on the tetrahedron at the tip. With s the signed distance from the ball to the
@@ -39,16 +42,20 @@ no SceneGraph primitive for its bore, so rings use the exact analytic distance
 Cost: one periodic update per ``update_period`` (1 ms). While the ball is far
 from every workpiece the distance is not recomputed until the tip could have
 moved that far at ``max_tip_speed`` (a bound), so free moves cost one cheap
-event per period.
+event per period; such an event reports that it did nothing
+(``EventStatus.DidNothing``), so the framework keeps the state and everything
+computed from it (the controller's stop interlock reads the probe).
 """
 import math
 
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.geometry import QueryObject
-from pydrake.systems.framework import LeafSystem
+from pydrake.systems.framework import EventStatus, LeafSystem
 
 from analysis.laser_model import CounterNormals
+
+_DID_NOTHING = EventStatus.DidNothing()
 
 
 # --------------------------------------------------------------------------
@@ -154,6 +161,8 @@ class TouchTriggerProbe(LeafSystem):
         self.DeclareStateOutputPort("triggered", self._g_trig)
         self.DeclareStateOutputPort("overtravel", self._g_over)
         self.DeclareStateOutputPort("signed_distance", self._g_sd)
+        self.DeclareVectorOutputPort("tip_position", 3, self._calc_tip,
+                                     prerequisites_of_calc={self._in.ticket()})
         self.DeclarePeriodicDiscreteUpdateEvent(self.period, 0.0, self._update)
 
     def set_geometry(self, ball_id, workpiece_ids):
@@ -161,6 +170,14 @@ class TouchTriggerProbe(LeafSystem):
         self._geom = (ball_id, list(workpiece_ids))
 
     # ------------------------------------------------------------------
+    def _calc_tip(self, context, out):
+        if self.mode == "analytic":
+            out.SetFromVector(self._in.Eval(context)[:3])
+            return
+        if self._geom is None:
+            raise RuntimeError("TouchTriggerProbe in query mode needs set_geometry()")
+        out.SetFromVector(self._in.Eval(context).GetPoseInWorld(self._geom[0]).translation())
+
     def distance(self, context):
         """(s, n machine frame, R rows) to the nearest workpiece."""
         if self.mode == "analytic":
@@ -172,9 +189,9 @@ class TouchTriggerProbe(LeafSystem):
             if self._geom is None:
                 raise RuntimeError("TouchTriggerProbe in query mode needs set_geometry()")
             query = self._in.Eval(context)
-            X = query.GetPoseInWorld(self._geom[0])
-            p = X.translation().tolist()
-            R = X.rotation().matrix().tolist()
+            X = query.GetPoseInWorld(self._geom[0]).GetAsMatrix34().tolist()
+            p = [X[0][3], X[1][3], X[2][3]]
+            R = [X[0][:3], X[1][:3], X[2][:3]]
         best_s, best_n = math.inf, [0.0, 0.0, 1.0]
         for idx, (kind, c, r, size) in enumerate(self._wps):
             if query is not None and kind != "ring" and self._geom[1][idx] is not None:
@@ -195,8 +212,10 @@ class TouchTriggerProbe(LeafSystem):
         dv = context.get_discrete_state()
         k, t_next = dv.value(self._gi_int).tolist()
         if t < t_next:
-            return  # far from every workpiece (and not triggered): nothing can have changed
-        trig = dv.value(self._gi_trig)[0]
+            # Far from every workpiece (and not triggered): nothing can have changed. Did
+            # nothing: the framework keeps the state (and what depends on it) as it is.
+            return _DID_NOTHING
+        trig0 = trig = dv.value(self._gi_trig)[0]
         s, n, R = self.distance(context)
         # deflection direction in the probe frame: n_p = R^T n
         n_p = [R[0][j] * n[0] + R[1][j] * n[1] + R[2][j] * n[2] for j in range(3)]
@@ -226,7 +245,8 @@ class TouchTriggerProbe(LeafSystem):
             t_next = t + (s - margin) / self.vmax
         else:
             t_next = t
-        discrete_state.get_mutable_value(self._gi_trig)[:] = [trig]
-        discrete_state.get_mutable_value(self._gi_over)[:] = [over]
-        discrete_state.get_mutable_value(self._gi_sd)[:] = [s]
+        if trig != trig0:  # (the update starts from the present values)
+            discrete_state.get_mutable_vector(self._gi_trig).SetAtIndex(0, trig)
+        discrete_state.get_mutable_vector(self._gi_over).SetAtIndex(0, over)
+        discrete_state.get_mutable_vector(self._gi_sd).SetAtIndex(0, s)
         discrete_state.get_mutable_value(self._gi_int)[:] = [k, t_next]

@@ -76,14 +76,13 @@ out  positionings  abstract ``Records`` of ``PositioningEvent`` (append-only)
 """
 from __future__ import annotations
 
-import copy
 import enum
 import math
 from dataclasses import dataclass, field
 
 import numpy as np
 from pydrake.common.value import Value
-from pydrake.systems.framework import BasicVector, LeafSystem
+from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 
 from analysis import kinematics as K
 from analysis.machine import Machine
@@ -247,10 +246,26 @@ class ControllerState:
     positionings: Records = field(default_factory=Records)
 
     def __deepcopy__(self, memo):
-        # Copy-on-write: the update never mutates a field in place (it assigns new
-        # arrays), so a shallow copy is a faithful clone and costs ~2 us instead of
-        # ~150 us per tick for a deep copy of all the arrays.
-        return copy.copy(self)
+        # Immutable once stored in a Context: the update works on a ``clone()`` and
+        # stores that, and no field is ever mutated in place (new arrays are
+        # assigned), so the framework's copies of the state may share the object.
+        return self
+
+    def clone(self) -> "ControllerState":
+        """A shallow copy to modify (fields are replaced, never mutated in place)."""
+        new = object.__new__(ControllerState)
+        new.__dict__.update(self.__dict__)
+        return new
+
+    def same_as(self, other: "ControllerState") -> bool:
+        """Every field the same object, or an equal number or string (a tick that changed nothing)."""
+        b = other.__dict__
+        for k, v in self.__dict__.items():
+            w = b[k]
+            if v is w or (type(v) is type(w) and isinstance(v, (int, float, str)) and v == w):
+                continue
+            return False
+        return True
 
 
 def _mm(p) -> str:
@@ -308,17 +323,17 @@ class SequentialController(LeafSystem):
         return context.get_abstract_state(self._g).get_value()
 
     def _calc_cmd(self, context, out: BasicVector):
-        out.SetFromVector(self._st(context).z_cmd)
+        out.SetFromVector(context.get_abstract_state(self._g).get_value().z_cmd)
 
     def _calc_stop(self, context, out: BasicVector):
-        s = self._st(context)
+        s = context.get_abstract_state(self._g).get_value()
         stop = s.stop
         if not stop:
             if self._in_over.Eval(context)[0] > 0.5:
                 stop = True
             elif s.mode in _INTERLOCK and self._in_trig.Eval(context)[0] > 0.5:
                 stop = True
-        out.get_mutable_value()[0] = 1.0 if stop else 0.0
+        out.SetAtIndex(0, 1.0 if stop else 0.0)
 
     def _calc_request(self, context, out: BasicVector):
         out.SetFromVector(self._st(context).request)
@@ -339,7 +354,7 @@ class SequentialController(LeafSystem):
         out.set_value(self._st(context).positionings)
 
     def initial_state(self) -> ControllerState:
-        return copy.deepcopy(self._s0)
+        return self._s0.clone()
 
     # ------------------------------------------------------------------ helpers
     def _enter(self, s: ControllerState, mode: Mode, t: float):
@@ -362,16 +377,23 @@ class SequentialController(LeafSystem):
         s.deadline = t + timeout
 
     def _command(self, s: ControllerState, z, mask=None):
-        z = np.asarray(z, float)
-        mask = np.ones(3, bool) if mask is None else np.asarray(mask, bool)
-        new = np.where(mask, z, s.z_cmd)
-        changed = new != s.z_cmd
-        if np.any(changed):
-            s.n_moves = s.n_moves + changed.astype(int)
-            s.moves_point += int(changed.sum())
+        # Plain floats (every tick of a stream): the same operations as the numpy form
+        # new = where(mask, z, z_cmd); changed = new != z_cmd; ...
+        zl = np.asarray(z, float).tolist()
+        zc = s.z_cmd.tolist()
+        if mask is None:
+            new = zl
+        else:
+            ml = np.asarray(mask, bool).tolist()
+            new = [zl[i] if ml[i] else zc[i] for i in range(3)]
+        changed = [new[0] != zc[0], new[1] != zc[1], new[2] != zc[2]]
+        if changed[0] or changed[1] or changed[2]:
+            s.n_moves = s.n_moves + np.array(changed, dtype=int)
+            s.moves_point += int(changed[0]) + int(changed[1]) + int(changed[2])
             # The chain's belief follows the commanded motion (thesis: z_i known from the motors).
-            s.z_known = s.z_known + (new - s.z_cmd)
-            s.z_cmd = new
+            zk = s.z_known.tolist()
+            s.z_known = np.array([zk[i] + (new[i] - zc[i]) for i in range(3)])
+            s.z_cmd = np.array(new)
 
     def _request_plan(self, s: ControllerState, tip, t: float):
         s.request = np.asarray(tip, float).copy()
@@ -386,8 +408,12 @@ class SequentialController(LeafSystem):
         self._wait(s, Wait.MOVE, t, self.job.move_timeout)
 
     def _move_done(self, s: ControllerState, rep, status) -> bool:
-        m = s.move_mask
-        return bool(np.all(status[m] == MOTOR_IDLE) and np.all(np.abs(rep[m] - s.z_cmd[m]) <= self._zq_tol))
+        """Every stage of the move idle and at its command (within the microstep tolerance)."""
+        m, st, r, zc, tol = s.move_mask.tolist(), status.tolist(), rep.tolist(), s.z_cmd.tolist(), self._zq_tol
+        for i in range(3):
+            if m[i] and not (st[i] == MOTOR_IDLE and abs(r[i] - zc[i]) <= tol):
+                return False
+        return True
 
     def _window_ready(self, context, rep):
         """The laser window if it holds n_average samples taken at the present stage readings."""
@@ -460,34 +486,39 @@ class SequentialController(LeafSystem):
     # ------------------------------------------------------------------ update
     def _update(self, context, state):
         t = context.get_time()
-        s = copy.copy(self._st(context))  # shallow: fields are replaced, never mutated in place
+        s = self._st(context)
         if s.mode in (Mode.DONE, Mode.FAULT):
-            return
+            return EventStatus.DidNothing()  # the state stays as it is
+        s0, s = s, s.clone()  # shallow: fields are replaced, never mutated in place
         rep = self._in["motors.position_reported"].Eval(context)
         status = self._in["motors.status"].Eval(context)
         lstat = self._in["lasers.status"].Eval(context)
         trig = self._in["probe.triggered"].Eval(context)[0] > 0.5
         over = self._in["probe.overtravel"].Eval(context)[0] > 0.5
         self._step(s, t, rep, status, lstat, trig, over, context)
+        if s.same_as(s0):
+            # A waiting tick: nothing changed. Did nothing: the framework keeps the state,
+            # and the outputs computed from it stay valid.
+            return EventStatus.DidNothing()
         state.get_mutable_abstract_state(self._g).set_value(s)
 
     def _checks(self, s, t, rep, status, lstat, trig, over) -> bool:
         if over:
             self._fault(s, t, "probe overtravel: the stylus exceeded its overtravel (emergency stop)")
             return False
-        stalled = np.flatnonzero(status == MOTOR_STALLED)
-        if stalled.size:
-            k = int(stalled[0])
-            self._fault(s, t, f"stage {LEG_NAMES[k]} stalled (Zaber status 13) at reported z = "
-                              f"{rep[k] * 1e3:.4f} mm")
-            return False
-        bad = np.flatnonzero(lstat != 0)
-        if bad.size:
-            k = int(bad[0])
-            code = int(lstat[k])
-            self._fault(s, t, f"laser {LEG_NAMES[k]} out of range: status {code} "
-                              f"({LASER_CODES.get(code, 'no valid measurement')})")
-            return False
+        st = status.tolist()
+        for k in range(3):
+            if st[k] == MOTOR_STALLED:
+                self._fault(s, t, f"stage {LEG_NAMES[k]} stalled (Zaber status 13) at reported z = "
+                                  f"{rep[k] * 1e3:.4f} mm")
+                return False
+        ls = lstat.tolist()
+        for k in range(3):
+            if ls[k] != 0:
+                code = int(ls[k])
+                self._fault(s, t, f"laser {LEG_NAMES[k]} out of range: status {code} "
+                                  f"({LASER_CODES.get(code, 'no valid measurement')})")
+                return False
         if trig and s.mode not in _TRIGGER_OK:
             self._fault(s, t, "unexpected probe trigger while moving (collision?) at reported z = "
                               f"{_mm(rep)}")
@@ -612,7 +643,14 @@ class SequentialController(LeafSystem):
         at a tick; this catches it. (Called before the tick's new command: the
         stages had one tick to reach or be moving toward ``z_cmd``.)
         """
-        return bool(np.all(status == MOTOR_IDLE) and np.max(np.abs(rep - s.z_cmd)) > self._zq_tol)
+        st = status.tolist()
+        if not (st[0] == MOTOR_IDLE and st[1] == MOTOR_IDLE and st[2] == MOTOR_IDLE):
+            return False
+        r, zc, tol = rep.tolist(), s.z_cmd.tolist(), self._zq_tol
+        d = [abs(r[0] - zc[0]), abs(r[1] - zc[1]), abs(r[2] - zc[2])]
+        if d[0] != d[0] or d[1] != d[1] or d[2] != d[2]:
+            return False  # as max() of an array holding NaN (NaN > tol is False)
+        return d[0] > tol or d[1] > tol or d[2] > tol
 
     # ---------------------------------------------------------------- pieces
     def _begin_point(self, s: ControllerState, t: float):

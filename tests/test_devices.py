@@ -340,6 +340,48 @@ def test_laser_noise_sigma():
     assert np.abs(np.mean(samples, axis=0)).max() < 4.5 * sigma / math.sqrt(len(samples))
 
 
+@pytest.mark.parametrize("comp", [ComponentModels(ideal=False), only(laser_quantisation=True)])
+def test_laser_history_mode_matches_per_tick(comp):
+    """History mode (the multibody station's: a C++ leg register, folded when read)
+    gives bit for bit the per-tick readings, also through out-of-range spells."""
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import TrajectorySource
+    from pydrake.trajectories import PiecewisePolynomial
+
+    from systems.lasers import LegsHistory
+
+    d = MACHINE.d
+    MR = MACHINE.laser.measuring_range
+    ts = [0.0, 0.05, 0.08, 0.11, 0.2, 0.25, 0.3]
+    r = np.array([[0.1, 0.1, 0.1], [0.1 + 3e-4, 0.1, 0.1], [-1e-4, 0.1, MR + 2e-4], [0.05, 0.1, MR - 1e-3],
+                  [0.05, MR + 0.3, 0.1], [0.05, 0.1, 0.1], [0.06, 0.11, 0.09]])
+    legs = PiecewisePolynomial.FirstOrderHold(ts, (r + d[None]).T)
+    outs = []
+    for history in (0, 10):
+        b = DiagramBuilder()
+        src = b.AddSystem(TrajectorySource(legs))
+        las = b.AddSystem(OptoNcdtLasers(MACHINE, comp, LaserModel(), 3, initial_legs=r[0] + d, history=history))
+        if history:
+            reg = b.AddSystem(LegsHistory(history, las.tick))
+            b.Connect(src.get_output_port(), reg.get_input_port())
+            b.Connect(reg.get_output_port(), las.get_input_port(0))
+        else:
+            b.Connect(src.get_output_port(), las.get_input_port(0))
+        diagram = b.Build()
+        sim = Simulator(diagram)
+        ctx = sim.get_mutable_context()
+        lctx = las.GetMyContextFromRoot(ctx)
+        sim.Initialize()
+        rows = []
+        for k in range(1, 300):
+            sim.AdvanceTo(k * 1e-3 + (4e-4 if k % 3 == 0 else 0.0))
+            rows.append(np.concatenate([las.GetOutputPort("distance").Eval(lctx),
+                                        las.GetOutputPort("status").Eval(lctx)]))
+        outs.append(np.array(rows))
+    assert np.array_equal(outs[0], outs[1])
+    assert np.any(outs[0][:, 3:] != 0) and np.any(np.all(outs[0][:, 3:] == 0, axis=1))  # both spells seen
+
+
 def test_laser_linearity_and_misalignment_bounds():
     d = MACHINE.d
     MR = MACHINE.laser.measuring_range

@@ -161,3 +161,14 @@ def test_cli_simulate(tmp_path):
     assert len(_rows(out)) == 2
     assert (out / "replay.html").stat().st_size > 10_000
     assert main(["simulate", "--set", "job.controller=zigzag", "--out", str(out), "--quiet"]) == 2
+
+
+def test_job_benchmarks_figures():
+    """The benchmark's figures exist, and the plant replaying the job's inputs matches it exactly."""
+    from diagrams.job import benchmarks
+
+    out = benchmarks(n_points=1)
+    assert out["job_done"] and out["replay_exact"]
+    for key in ("job_rtf", "bare_plant_rtf", "job_plant_replay_rtf", "job_vs_bare", "job_vs_replay",
+                "multibody_station_rtf"):
+        assert out[key] > 0

@@ -213,3 +213,33 @@ def test_benchmarks_returns_numbers():
     for key in ("bare_plant_rtf", "bare_plant_moving_rtf", "multibody_station_rtf", "kinematic_station_rtf",
                 "multibody_station_vs_bare"):
         assert out[key] > 0
+
+
+def test_multibody_lasers_history_mode_is_exact():
+    """The multibody station's lasers (history mode: C++ leg register, folded when read)
+    publish bit for bit the readings of one Python update per plant step, while moving."""
+    from pydrake.systems.framework import DiagramBuilder
+
+    from systems import plant as plant_builder
+
+    sc = default_scenario()
+    z0 = np.asarray(MACHINE.reference_heights, float)
+    rows = []
+    for history in (0, plant_builder.LASER_HISTORY):
+        b = DiagramBuilder()
+        parts = plant_builder.AddMultibodyStation(b, sc, MACHINE, z0, laser_history=history)
+        b.ExportInput(parts["motors"].GetInputPort("position_command"), "cmd")
+        b.ExportOutput(parts["lasers"].GetOutputPort("distance"), "distance")
+        b.ExportOutput(parts["lasers"].GetOutputPort("status"), "status")
+        d = b.Build()
+        sim = Simulator(d)
+        ctx = sim.get_mutable_context()
+        d.get_input_port(0).FixValue(ctx, z0 + np.array([0.4e-3, -0.4e-3, 0.2e-3]))
+        sim.Initialize()
+        out = []
+        for k in range(1, 301):
+            sim.AdvanceTo(k * 1e-3 + (3e-4 if k % 7 == 0 else 0.0))
+            out.append(np.concatenate([d.get_output_port(0).Eval(ctx), d.get_output_port(1).Eval(ctx)]))
+        rows.append(np.array(out))
+    assert np.array_equal(rows[0], rows[1])
+    assert len(np.unique(rows[0][:, 0])) > 5  # the readings changed (moving, noisy)

@@ -456,7 +456,9 @@ def write_reports(res: JobResult, out: Path):
         lines += [f"sphere fit ({f['n_points']} points, geometric least squares, probe radius "
                   f"{r['stylus_ball_radius_mm']:.3f} mm compensated):",
                   f"  radius      {f['radius_mm']:.6f} mm  (true {r['sphere_true']['radius_mm']:.6f} mm, "
-                  f"error {f['radius_error_um']:+.4f} um, sigma {f['sigma_radius_mm'] * 1e3:.4f} um)",
+                  f"error {f['radius_error_um']:+.4f} um)",
+                  f"              fit sigma {f['sigma_radius_mm'] * 1e3:.4f} um from the residuals only "
+                  "(systematic errors such as backlash are not in it)",
                   f"  form error  {f['form_error_um']:.4f} um  (rms residual {f['rms_residual_um']:.4f} um)",
                   "  centre      (" + ", ".join(f"{v:.6f}" for v in f["centre_mm"]) + ") mm, error ("
                   + ", ".join(f"{v:+.3f}" for v in f["centre_error_um"]) + ") um"]

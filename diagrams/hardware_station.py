@@ -177,16 +177,10 @@ def MakeHardwareStation(scenario=None, urls: dict | None = None, config: Adapter
     sim = lookup_truth(urls["motors"])
     truth = builder.AddNamedSystem("truth", TruthSource(sim))
 
-    builder.ExportInput(motors.GetInputPort("position_command"), "motors.position_command")
-    builder.ExportInput(motors.GetInputPort("stop"), "motors.stop")
-    builder.ExportOutput(motors.GetOutputPort("position_reported"), "motors.position_reported")
-    builder.ExportOutput(motors.GetOutputPort("status"), "motors.status")
-    builder.ExportOutput(lasers.GetOutputPort("distance"), "lasers.distance")
-    builder.ExportOutput(lasers.GetOutputPort("status"), "lasers.status")
-    builder.ExportOutput(probe.GetOutputPort("triggered"), "probe.triggered")
-    builder.ExportOutput(probe.GetOutputPort("overtravel"), "probe.overtravel")
-    builder.ExportOutput(truth.GetOutputPort("tip_position"), "sim.tip_position")
-    builder.ExportOutput(truth.GetOutputPort("carriage_position"), "sim.carriage_position")
+    from diagrams.station import export_station_ports
+
+    export_station_ports(builder, motors, lasers, probe, truth.GetOutputPort("tip_position"),
+                         truth.GetOutputPort("carriage_position"))
     diagram = builder.Build()
     diagram.set_name("station_hardware")
     diagram.machine = machine

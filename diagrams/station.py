@@ -98,6 +98,24 @@ def _initial_heights(scenario: Scenario, machine) -> np.ndarray:
     return np.asarray(z0, dtype=float)
 
 
+def export_station_ports(builder, motors, lasers, probe, tip_port, carriage_port) -> None:
+    """Export the PORTS.md ports from the three device systems (simulated or adapters).
+
+    The one place the station's port names are written: both stations call it,
+    so their non-``sim.`` ports cannot drift apart.
+    """
+    builder.ExportInput(motors.GetInputPort("position_command"), "motors.position_command")
+    builder.ExportInput(motors.GetInputPort("stop"), "motors.stop")
+    builder.ExportOutput(motors.GetOutputPort("position_reported"), "motors.position_reported")
+    builder.ExportOutput(motors.GetOutputPort("status"), "motors.status")
+    builder.ExportOutput(lasers.GetOutputPort("distance"), "lasers.distance")
+    builder.ExportOutput(lasers.GetOutputPort("status"), "lasers.status")
+    builder.ExportOutput(probe.GetOutputPort("triggered"), "probe.triggered")
+    builder.ExportOutput(probe.GetOutputPort("overtravel"), "probe.overtravel")
+    builder.ExportOutput(tip_port, "sim.tip_position")
+    builder.ExportOutput(carriage_port, "sim.carriage_position")
+
+
 def MakeStation(scenario: Scenario = None, hardware: bool = False, plant: str = None, instrument=None):
     """Build the station Diagram for ``scenario`` (see the module docstring).
 
@@ -159,16 +177,7 @@ def MakeStation(scenario: Scenario = None, hardware: bool = False, plant: str = 
         tip_port = parts["tip_port"]
         carriage_port = parts["carriage_port"]
 
-    builder.ExportInput(motors.GetInputPort("position_command"), "motors.position_command")
-    builder.ExportInput(motors.GetInputPort("stop"), "motors.stop")
-    builder.ExportOutput(motors.GetOutputPort("position_reported"), "motors.position_reported")
-    builder.ExportOutput(motors.GetOutputPort("status"), "motors.status")
-    builder.ExportOutput(lasers.GetOutputPort("distance"), "lasers.distance")
-    builder.ExportOutput(lasers.GetOutputPort("status"), "lasers.status")
-    builder.ExportOutput(probe.GetOutputPort("triggered"), "probe.triggered")
-    builder.ExportOutput(probe.GetOutputPort("overtravel"), "probe.overtravel")
-    builder.ExportOutput(tip_port, "sim.tip_position")
-    builder.ExportOutput(carriage_port, "sim.carriage_position")
+    export_station_ports(builder, motors, lasers, probe, tip_port, carriage_port)
     if plant == "multibody":
         builder.ExportOutput(parts["plant"].get_state_output_port(), "sim.plant_state")
         builder.ExportOutput(parts["scene_graph"].get_query_output_port(), "sim.query_object")

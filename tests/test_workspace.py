@@ -31,8 +31,10 @@ def test_thesis_envelope_fits_the_prototype_workspace():
     assert env["fits"], env
     # Thesis Ch. 3.5.2: the orientation changes by no more than about 14 deg.
     assert 10 < np.degrees(env["max_tilt_rad"]) < 15
-    # A 1 um leg error moves the tip by about 1 um (trilateration is well conditioned).
-    assert 1.0 <= env["max_leg_gain"] < 2.0
+    # Worst tip motion per leg error in the envelope: the tetrahedron's constant 1/sigma_min(U)
+    # (closed form from the beam directions alone; see test_kinematics).
+    expected = 1 / np.linalg.svd(PROTO.beam_directions_body(), compute_uv=False).min()
+    assert env["max_leg_gain"] == pytest.approx(expected, rel=1e-9)
 
 
 def test_grid_largest_cube_contains_the_envelope_size():

@@ -30,6 +30,8 @@ from typing import Sequence
 
 import numpy as np
 
+from hw_interface.serial_device import SerialDevice
+
 ERROR_THRESHOLD = 16370  # values >= this are not measurements
 MAX_DIGITAL = (1 << 14) - 1
 ERROR_NAMES: dict[int, str] = {
@@ -193,56 +195,41 @@ class LaserSample:
         return self.error_code is None and self.digital >= 0 and not self.stale
 
 
-class LaserSensor:
+class LaserSensor(SerialDevice):
     """One optoNCDT 1302 on one serial port (pyserial URL)."""
 
+    kind = "laser"
+    read_limit = 8192
+
     def __init__(self, url: str, config: LaserConfig | None = None, channel: int = 0):
-        self.url = url
+        super().__init__(url)
         self.config = config if config is not None else LaserConfig()
         self.channel = channel
-        self._lock = threading.Lock()
         self._decoder = OptoNcdtDecoder()
-        self._serial = None
-        self._thread: threading.Thread | None = None
-        self._stop = threading.Event()
         self._digital = -1
         self._time = math.nan
         self._count = 0
         self._errors = 0
         self._last_byte_time = math.nan
         self._open_time = math.nan
-        self._fault: LaserError | None = None
         self._last_bytes = b""
         self._hist_v = collections.deque(maxlen=self.config.history)
         self._hist_t = collections.deque(maxlen=self.config.history)
         self._first = threading.Event()
 
-    @property
-    def is_open(self) -> bool:
-        return self._serial is not None
+    def _error(self, message: str) -> LaserStreamError:
+        return LaserStreamError(message, port=self.url, channel=self.channel)
 
     def open(self, timeout: float = 2.0) -> None:
         """Open the port, start the reader and wait for the first value (StaleStream if none)."""
-        import serial
-
         if self._serial is not None:
             return
-        try:
-            ser = serial.serial_for_url(self.url, do_not_open=True)
-            ser.baudrate = self.config.baudrate
-            ser.bytesize, ser.parity, ser.stopbits = serial.EIGHTBITS, serial.PARITY_NONE, serial.STOPBITS_ONE
-            ser.timeout = self.config.read_timeout_s
-            ser.open()
-            ser.reset_input_buffer()
-        except (serial.SerialException, OSError, ValueError) as e:
-            raise LaserStreamError(f"cannot open laser port {self.url}: {e}", port=self.url, channel=self.channel) from e
-        self._serial = ser
+        ser = self._open_port(baudrate=self.config.baudrate, bytesize=8, parity="N", stopbits=1,  # 8N1
+                              timeout=self.config.read_timeout_s)
         self._decoder.reset()
         self._open_time = time.monotonic()
         self._first.clear()
-        self._stop.clear()
-        self._thread = threading.Thread(target=self._run, name=f"LaserSensor[{self.url}]", daemon=True)
-        self._thread.start()
+        self._start_reader(ser)
         if not self._first.wait(timeout):
             last = self._last_bytes
             self.close()
@@ -250,67 +237,31 @@ class LaserSensor:
                 f"laser channel {self.channel} on {self.url}: no value within {timeout:.3g} s after open; "
                 f"last bytes: {last.hex(' ') if last else 'nothing'}", port=self.url, channel=self.channel)
 
-    def close(self) -> None:
-        self._stop.set()
-        t = self._thread
-        if t is not None and t is not threading.current_thread():
-            t.join(timeout=2.0)
-        self._thread = None
-        ser, self._serial = self._serial, None
-        if ser is not None:
-            try:
-                ser.close()
-            except Exception:
-                pass
-
-    def __enter__(self) -> "LaserSensor":
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
-
-    def clear_faults(self) -> None:
+    def _read_failed(self, exc: Exception) -> None:
         with self._lock:
-            self._fault = None
+            self._fault = self._error(f"laser channel {self.channel}: read from {self.url} failed: {exc}")
 
-    def _run(self) -> None:
-        ser = self._serial
-        while not self._stop.is_set():
-            try:
-                data = ser.read(max(1, ser.in_waiting))
-                while data and len(data) < 8192:
-                    n = ser.in_waiting
-                    if not n:
-                        break
-                    data += ser.read(n)
-            except Exception as e:
-                if not self._stop.is_set():
-                    with self._lock:
-                        self._fault = LaserStreamError(f"laser channel {self.channel}: read from {self.url} failed: {e}",
-                                                       port=self.url, channel=self.channel)
-                break
-            if not data:
-                continue
-            now = time.monotonic()
-            chunk = self._decoder.feed(data)
-            with self._lock:
-                self._last_byte_time = now
-                self._last_bytes = bytes(data[-8:])
-                if chunk.discarded:
-                    self._fault = LaserStreamError(
-                        f"laser channel {self.channel} on {self.url}: discarded {chunk.discarded} byte(s) "
-                        f"({chunk.discarded_bytes.hex(' ')}) while resynchronising (lost or corrupt bytes)",
-                        port=self.url, channel=self.channel)
-                v = chunk.values
-                if v.size:
-                    self._digital = int(v[-1])
-                    self._time = now
-                    self._count += int(v.size)
-                    self._errors += int(np.count_nonzero(v >= ERROR_THRESHOLD))
-                    self._hist_v.extend(v.tolist())
-                    self._hist_t.extend([now] * int(v.size))
+    def _handle(self, data: bytes, now: float) -> None:
+        if not data:
+            return
+        chunk = self._decoder.feed(data)
+        with self._lock:
+            self._last_byte_time = now
+            self._last_bytes = bytes(data[-8:])
+            if chunk.discarded:
+                self._fault = self._error(
+                    f"laser channel {self.channel} on {self.url}: discarded {chunk.discarded} byte(s) "
+                    f"({chunk.discarded_bytes.hex(' ')}) while resynchronising (lost or corrupt bytes)")
+            v = chunk.values
             if v.size:
-                self._first.set()
+                self._digital = int(v[-1])
+                self._time = now
+                self._count += int(v.size)
+                self._errors += int(np.count_nonzero(v >= ERROR_THRESHOLD))
+                self._hist_v.extend(v.tolist())
+                self._hist_t.extend([now] * int(v.size))
+        if v.size:
+            self._first.set()
 
     def latest(self) -> LaserSample:
         """Snapshot of the latest value (non-blocking)."""

@@ -23,6 +23,8 @@ import threading
 import time
 from dataclasses import dataclass
 
+from hw_interface.serial_device import SerialDevice
+
 _INPUT_LINES = ("cts", "dsr", "cd", "ri")
 _SOURCE_LINES = ("rts", "dtr")
 
@@ -94,28 +96,25 @@ class Debouncer:
         return False
 
 
-class ProbeLine:
+class ProbeLine(SerialDevice):
     """Touch-trigger input on a serial modem line (no I/O until open)."""
 
+    kind = "probe"
+
     def __init__(self, url: str, config: ProbeLineConfig | None = None):
-        self.url = url
+        super().__init__(url)
         self.config = config if config is not None else ProbeLineConfig()
-        self._lock = threading.Lock()
-        self._serial = None
-        self._thread: threading.Thread | None = None
-        self._stop = threading.Event()
         self._deb = Debouncer(self.config.debounce_s)
         self._raw = False
         self._trigger_time = math.nan
         self._trigger_count = 0
         self._time = math.nan
         self._polls = 0
-        self._fault: ProbeLineError | None = None
         self._edge = threading.Condition(self._lock)
+        self._next_t = self._next_drain = math.nan  # poll schedule of the reader thread
 
-    @property
-    def is_open(self) -> bool:
-        return self._serial is not None
+    def _error(self, message: str) -> ProbeLineError:
+        return ProbeLineError(message, port=self.url)
 
     def _read_raw(self, ser) -> bool:
         level = bool(getattr(ser, self.config.input_line))
@@ -128,14 +127,8 @@ class ProbeLine:
         if self._serial is not None:
             return
         deadline = time.monotonic() + timeout
-        try:
-            ser = serial.serial_for_url(self.url, do_not_open=True)
-            ser.timeout = 0
-            setattr(ser, self.config.source_line, True)
-            ser.open()
-            setattr(ser, self.config.source_line, True)
-        except (serial.SerialException, OSError, ValueError) as e:
-            raise ProbeLineError(f"cannot open probe port {self.url}: {e}", port=self.url) from e
+        src = self.config.source_line
+        ser = self._open_port(lambda ser: setattr(ser, src, True), timeout=0, **{src: True})
         last_err: Exception | None = None
         while True:  # bounded by the deadline
             try:
@@ -148,79 +141,51 @@ class ProbeLine:
                     raise ProbeLineError(f"probe line {self.config.input_line} on {self.url} unreadable "
                                          f"within {timeout:.3g} s: {last_err}", port=self.url) from e
                 time.sleep(0.01)
-        self._serial = ser
         now = time.monotonic()
         with self._lock:
             self._deb = Debouncer(self.config.debounce_s, initial=raw)
             self._raw = raw
             self._time = now
             self._trigger_count = 0
-        self._stop.clear()
-        self._thread = threading.Thread(target=self._run, name=f"ProbeLine[{self.url}]", daemon=True)
-        self._thread.start()
+        self._next_t = self._next_drain = time.monotonic()
+        self._start_reader(ser)
 
-    def close(self) -> None:
-        self._stop.set()
-        t = self._thread
-        if t is not None and t is not threading.current_thread():
-            t.join(timeout=2.0)
-        self._thread = None
-        ser, self._serial = self._serial, None
-        if ser is not None:
-            if self._fault is None:
-                try:
-                    setattr(ser, self.config.source_line, False)
-                except Exception:
-                    pass
+    def _before_close(self, ser) -> None:
+        if self._fault is None:
             try:
-                ser.close()
+                setattr(ser, self.config.source_line, False)
             except Exception:
                 pass
 
-    def __enter__(self) -> "ProbeLine":
-        return self
+    def _read(self, ser) -> bool:
+        raw = self._read_raw(ser)
+        if self._next_t >= self._next_drain:  # data on this port is ignored; reading it detects a lost port
+            self._next_drain = self._next_t + 0.05
+            n = ser.in_waiting
+            if n:
+                ser.read(n)
+        return raw
 
-    def __exit__(self, *exc) -> None:
-        self.close()
-
-    def clear_faults(self) -> None:
+    def _read_failed(self, exc: Exception) -> None:
         with self._lock:
-            self._fault = None
+            self._fault = self._error(f"probe line {self.config.input_line} on {self.url} failed: {exc}")
 
-    def _run(self) -> None:
-        ser = self._serial
-        period = self.config.poll_period_s
-        next_t = time.monotonic()
-        next_drain = next_t
-        while not self._stop.is_set():
-            try:
-                raw = self._read_raw(ser)
-                if next_t >= next_drain:  # data on this port is ignored; reading it detects a lost port
-                    next_drain = next_t + 0.05
-                    n = ser.in_waiting
-                    if n:
-                        ser.read(n)
-            except Exception as e:
-                with self._lock:
-                    self._fault = ProbeLineError(f"probe line {self.config.input_line} on {self.url} "
-                                                 f"failed: {e}", port=self.url)
-                break
-            now = time.monotonic()
-            with self._lock:
-                self._raw = raw
-                self._time = now
-                self._polls += 1
-                if self._deb.update(now, raw):
-                    if self._deb.state:
-                        self._trigger_count += 1
-                        self._trigger_time = self._deb.edge_time
-                    self._edge.notify_all()
-            next_t += period
-            delay = next_t - time.monotonic()
-            if delay > 0:
-                self._stop.wait(delay)
-            else:
-                next_t = time.monotonic()
+    def _handle(self, raw: bool, now: float) -> None:
+        with self._lock:
+            self._raw = raw
+            self._time = now
+            self._polls += 1
+            if self._deb.update(now, raw):
+                if self._deb.state:
+                    self._trigger_count += 1
+                    self._trigger_time = self._deb.edge_time
+                self._edge.notify_all()
+        self._next_t += self.config.poll_period_s
+        delay = self._next_t - time.monotonic()
+        if delay > 0:
+            self._stop.wait(delay)
+        else:
+            self._next_t = time.monotonic()
 
     def latest(self) -> ProbeSnapshot:
         with self._lock:

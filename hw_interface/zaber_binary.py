@@ -44,6 +44,8 @@ import time
 from dataclasses import dataclass, field
 from typing import Callable, Iterable, Mapping, Sequence
 
+from hw_interface.serial_device import SerialDevice
+
 MESSAGE_LENGTH = 6
 _INT32_MIN, _INT32_MAX = -(1 << 31), (1 << 31) - 1
 _INT24_MIN, _INT24_MAX = -(1 << 23), (1 << 23) - 1
@@ -657,12 +659,14 @@ def _reply_command_for(command: int, data: int) -> int:
     return int(command)
 
 
-class ZaberChain:
+class ZaberChain(SerialDevice):
     """Driver for a daisy chain of Zaber Binary devices on one serial port (no I/O until open)."""
+
+    kind = "Zaber"
 
     def __init__(self, url: str, device_numbers: Sequence[int] = (1, 2, 3),
                  config: ZaberChainConfig | None = None):
-        self.url = url
+        super().__init__(url, threading.RLock())
         self.device_numbers = tuple(int(d) for d in device_numbers)
         self.config = config if config is not None else ZaberChainConfig()
         if len(set(self.device_numbers)) != len(self.device_numbers) or not all(
@@ -674,11 +678,7 @@ class ZaberChain:
         u = self.config.units
         self._max_pos = u.position_to_data(self.config.travel_m)
         self._margin = u.position_to_data(self.config.position_margin_m)
-        self._lock = threading.RLock()
         self._write_lock = threading.Lock()
-        self._serial = None
-        self._thread: threading.Thread | None = None
-        self._stop = threading.Event()
         self._devices = {d: _DeviceState(d) for d in self.device_numbers}
         self._pending: list[ZaberRequest] = []
         # Requests that timed out or were superseded: their replies may still come.
@@ -691,7 +691,6 @@ class ZaberChain:
         self._next_id = max(self.device_numbers) + 1
         self._polling = False
         self._next_poll = 0.0
-        self._fault: ZaberError | None = None
         self._frame_error_count = 0
         self._unmatched = 0
         self._last_bytes: bytes | None = None
@@ -704,32 +703,18 @@ class ZaberChain:
     def is_open(self) -> bool:
         return self._is_open
 
+    def _error(self, message: str) -> ZaberConnectionError:
+        return ZaberConnectionError(message, port=self.url)
+
     def open(self, timeout: float = 5.0) -> None:
         """Open the port (9600 8N1), start the reader, renumber and identify the devices."""
-        import serial  # pyserial
-
         if self._is_open:
             return
         deadline = time.monotonic() + timeout
-        try:
-            ser = serial.serial_for_url(self.url, do_not_open=True)
-            ser.baudrate = self.config.baudrate
-            ser.bytesize = serial.EIGHTBITS
-            ser.parity = serial.PARITY_NONE
-            ser.stopbits = serial.STOPBITS_ONE
-            ser.xonxoff = False
-            ser.rtscts = False
-            ser.timeout = 0.01
-            ser.write_timeout = 1.0
-            ser.open()
-            ser.reset_input_buffer()
-        except (serial.SerialException, OSError, ValueError) as e:
-            raise ZaberConnectionError(f"cannot open Zaber port {self.url}: {e}", port=self.url) from e
-        self._serial = ser
-        self._stop.clear()
+        ser = self._open_port(baudrate=self.config.baudrate, bytesize=8, parity="N", stopbits=1,  # 8N1
+                              xonxoff=False, rtscts=False, timeout=0.01, write_timeout=1.0)
         self._is_open = True
-        self._thread = threading.Thread(target=self._run, name=f"ZaberChain[{self.url}]", daemon=True)
-        self._thread.start()
+        self._start_reader(ser)
         try:
             self._handshake(deadline)
         except BaseException:
@@ -807,17 +792,7 @@ class ZaberChain:
 
     def close(self) -> None:
         """Stop the background thread and close the port. Outstanding requests fail."""
-        self._stop.set()
-        t = self._thread
-        if t is not None and t is not threading.current_thread():
-            t.join(timeout=2.0)
-        self._thread = None
-        ser, self._serial = self._serial, None
-        if ser is not None:
-            try:
-                ser.close()
-            except Exception:
-                pass
+        super().close()
         with self._lock:
             pending, self._pending = self._pending, []
             self._polling = False
@@ -825,12 +800,6 @@ class ZaberChain:
             r._finish(error=ZaberError(f"{self.url} closed while {r.describe()} to device {r.device} was outstanding",
                                        port=self.url, device=r.device))
         self._is_open = False
-
-    def __enter__(self) -> "ZaberChain":
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
 
     # ---------------------------------------------------------------- snapshot
     def latest(self) -> ChainSnapshot:
@@ -890,12 +859,12 @@ class ZaberChain:
     def _write(self, raw: bytes) -> None:
         ser = self._serial
         if ser is None:
-            raise ZaberConnectionError(f"{self.url} is not open", port=self.url)
+            raise self._error(f"{self.url} is not open")
         try:
             with self._write_lock:
                 ser.write(raw)
         except Exception as e:  # SerialException, OSError, write timeout
-            err = ZaberConnectionError(f"write to {self.url} failed: {e}", port=self.url)
+            err = self._error(f"write to {self.url} failed: {e}")
             with self._lock:
                 self._fault = err
             raise err from e
@@ -904,7 +873,7 @@ class ZaberChain:
               motion: bool | None = None, internal: bool = False, poll: bool = False,
               expected_data: int | None = None) -> ZaberRequest:
         if not self._is_open:
-            raise ZaberConnectionError(f"{self.url} is not open (call open(timeout) first)", port=self.url)
+            raise self._error(f"{self.url} is not open (call open(timeout) first)")
         self._check_device(device)
         command = int(command)
         data = int(data)
@@ -1131,45 +1100,30 @@ class ZaberChain:
                 return f"message id {msg.message_id} matches no request to device {msg.device}"
         return None
 
-    def _run(self) -> None:
-        ser = self._serial
-        while not self._stop.is_set():
-            try:
-                data = ser.read(max(1, ser.in_waiting))
-                while data and len(data) < 4096:
-                    n = ser.in_waiting
-                    if not n:
-                        break
-                    data += ser.read(n)
-            except Exception as e:  # port vanished
-                if self._stop.is_set():
-                    break
-                self._connection_lost(e)
-                break
-            now = time.monotonic()
-            with self._lock:
-                if data:
-                    self._last_bytes = bytes(data[-12:])
-                    items = self._framer.feed(data, now)
+    def _handle(self, data: bytes, now: float) -> None:
+        with self._lock:
+            if data:
+                self._last_bytes = bytes(data[-12:])
+                items = self._framer.feed(data, now)
+            else:
+                items = self._framer.poll(now)
+            for item in items:
+                if isinstance(item, FrameFault):
+                    self._on_frame_fault(item)
                 else:
-                    items = self._framer.poll(now)
-                for item in items:
-                    if isinstance(item, FrameFault):
-                        self._on_frame_fault(item)
-                    else:
-                        self._dispatch(item)
-                self._check_timeouts(now)
-                polls = self._due_polls(now)
-            for dev in polls:
-                try:
-                    self._send(dev, ZaberCommand.RETURN_CURRENT_POSITION, internal=True, poll=True)
-                    if self.config.poll_status:
-                        self._send(dev, ZaberCommand.RETURN_STATUS, internal=True, poll=True)
-                except ZaberError:
-                    pass
+                    self._dispatch(item)
+            self._check_timeouts(now)
+            polls = self._due_polls(now)
+        for dev in polls:
+            try:
+                self._send(dev, ZaberCommand.RETURN_CURRENT_POSITION, internal=True, poll=True)
+                if self.config.poll_status:
+                    self._send(dev, ZaberCommand.RETURN_STATUS, internal=True, poll=True)
+            except ZaberError:
+                pass
 
-    def _connection_lost(self, e: BaseException) -> None:
-        err = ZaberConnectionError(f"lost connection on {self.url}: {e}", port=self.url)
+    def _read_failed(self, e: BaseException) -> None:  # the port vanished
+        err = self._error(f"lost connection on {self.url}: {e}")
         with self._lock:
             self._fault = err
             pending, self._pending = self._pending, []

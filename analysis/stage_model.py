@@ -30,6 +30,8 @@ carriage is (the "true" position), each switchable:
 
 import math
 
+import numpy as np
+
 G = 9.81  # [m/s^2]
 N_SEG = 4  # a plan has at most four constant-acceleration segments
 
@@ -121,6 +123,32 @@ def play(y_prev: float, x: float, backlash: float) -> float:
     if y_prev > x + h:
         return x + h
     return y_prev
+
+
+def play_operator(y_prev, x, backlash):
+    """Backlash play operator, vectorised: the carriage height after the driver moved to x.
+
+    ``y_prev`` [m] is the carriage (follower) height before the motion, ``x`` [m]
+    the driver's position after it (the stage's believed height, its microstep
+    count times the microstep), ``backlash`` [m] the full width b of the play
+    (scalar or per stage; 0 = no play: y = x). Returns the new carriage height
+    y = clamp(y_prev, x - b/2, x + b/2) [m], an array of the broadcast shape
+    (three stages: shape (3,)).
+
+    Exact for a driver that moved monotonically from the position belonging to
+    ``y_prev`` to ``x``: the carriage stays put until the nut has taken up the
+    play, then lags the driver by b/2. A reversal inside the interval (out to
+    an extremum e and back to x) is not seen: the result is then off by at
+    most min(b, the excursion of e beyond the interval's end positions) [m]
+    (the play operator is 1-Lipschitz in the sup norm of its input path).
+    Same law as the scalar ``play`` and as the stage model in
+    ``systems.motors`` (which applies it to the nominal carriage height, i.e.
+    the count plus the positioning error).
+    """
+    y_prev = np.asarray(y_prev, dtype=float)
+    x = np.asarray(x, dtype=float)
+    h = 0.5 * np.asarray(backlash, dtype=float)
+    return np.minimum(np.maximum(y_prev, x - h), x + h)
 
 
 def thrust_available(speed: float, vmax: float, peak: float, continuous: float) -> float:

@@ -61,6 +61,16 @@ def station_weights(scenario: Scenario, machine, n_average: int) -> E.FusedWeigh
     travel from home at mid-travel), backlash (the carriage sits anywhere in
     the play: uniform +-b/2), microsteps (uniform +-step/2). Not included: the
     per-move error accumulated since homing (it depends on the move count).
+    With ``job.backlash_compensation`` the estimator tracks the carriage in the
+    play (see ``build_job_diagram``) and the backlash term shrinks to its residual,
+    uniform +-1 microstep: the clamp is exact at every reversal the estimator's
+    samples see (in the default job, kinematic plant, positioning errors off,
+    the compensated heights equal the true carriage at every sample), and a
+    reversal between two samples while streaming (a stage turning along an
+    approach line) overshoots the sampled positions by less than one streamed
+    step near the turning point, below a microstep; the simulated play width is
+    the preset's exactly. (On hardware the uncertainty of the play width itself
+    would add to this.)
     Legs: linearity (a fixed curve whose worst value is the datasheet bound;
     read as uniform +-linearity), white noise averaged over n samples,
     14-bit quantisation, Abbe error. Probe: pre-travel (uniform in
@@ -75,7 +85,10 @@ def station_weights(scenario: Scenario, machine, n_average: int) -> E.FusedWeigh
         travel = 0.5 * (st.z_max - st.z_min)
         vz += (dev.motors.scale_error * travel) ** 2 / 3 + dev.motors.per_move_sigma ** 2
     if comp.on("stage_backlash"):
-        vz += (0.5 * st.backlash) ** 2 / 3
+        if scenario.job.backlash_compensation:
+            vz += st.microstep ** 2 / 3  # residual of the compensation (see above)
+        else:
+            vz += (0.5 * st.backlash) ** 2 / 3
     if comp.on("stage_quantisation"):
         vz += st.microstep ** 2 / 12
     vl = 0.0
@@ -210,8 +223,15 @@ def build_job_diagram(scenario: Scenario, out_dir=None, plant: str | None = None
     planner = builder.AddNamedSystem("planner", IkPlanner(machine))
     method = resolve_estimator(job)
     weights = station_weights(scenario, machine, job.n_average)
+    # Backlash the estimator compensates: the preset's, if the job asks for it and the
+    # stages have play (on hardware always; simulated only with the stage_backlash
+    # component on, else the simulated stages have none to compensate).
+    hardware = getattr(station, "plant_kind", "") == "hardware"
+    backlash = float(machine.stage.backlash) if job.backlash_compensation and (
+        hardware or scenario.components.on("stage_backlash")) else 0.0
     estimator = builder.AddNamedSystem("estimator", TipEstimator(
-        machine, method=method, weights=weights, n_average=job.n_average, rate=job.control_rate))
+        machine, method=method, weights=weights, n_average=job.n_average, rate=job.control_rate,
+        backlash=backlash))
     z0 = initial_heights(scenario, machine)
     controller = builder.AddNamedSystem("controller", SequentialController(
         machine, job, geom.targets, initial_command=z0))

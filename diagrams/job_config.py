@@ -93,6 +93,14 @@ class JobSpec:
     # Tip estimator (analysis/estimators.py): "fused" (the default), "trilateration"
     # or "sequential"; its covariance uses the scenario's device error model.
     estimator: str = "default"
+    # Backlash compensation in the estimator (systems/estimator.py): it tracks each
+    # carriage inside the play with the play operator driven by the stage readings
+    # and uses that height instead of the raw reading. The width is the preset's
+    # machine.stage.backlash. Simulated: used only when the scenario's stage_backlash
+    # component is on (with components.ideal or stage_backlash=false the simulated
+    # stages have no play, and compensating one would add b/2 of error at every
+    # reversal). On hardware the preset's value is always used.
+    backlash_compensation: bool = True
     max_sim_time: float = 0.0  # stop the simulation after this [s]; 0: estimated from the job
 
     def validate(self):

@@ -247,6 +247,7 @@ def build_job_diagram(scenario: Scenario, out_dir=None, plant: str | None = None
     builder.Connect(controller.GetOutputPort("motors.position_command"),
                     station.GetInputPort("motors.position_command"))
     builder.Connect(controller.GetOutputPort("motors.stop"), station.GetInputPort("motors.stop"))
+    builder.Connect(controller.GetOutputPort("motors.speed"), station.GetInputPort("motors.speed"))
     logger = None
     if out_dir is not None:
         out = Path(out_dir)

@@ -103,7 +103,10 @@ class ProbeModel:
     pretravel_z: float = 2e-6  # nominal pre-travel along +z [m] (estimate)
     lobing_phase: float = 0.0  # angle of the first of the three kinematic-seat lobes [rad]
     overtravel_down: float = 0.1e-3  # the TP8 cannot sense -Z: a push down beyond this is overtravel [m] (estimate)
-    update_period: float = 1e-3  # probe interface sampling [s]
+    # The trigger and overtravel outputs are evaluated whenever they are read (the reader
+    # samples the switch); this period only refreshes the seat's latch, the re-seat
+    # draw and the far-away skip bound [s].
+    update_period: float = 5e-3
     max_tip_speed: float = 0.0  # bound of the tip speed used to skip far-away distance queries [m/s]; 0 = derived
 
 

@@ -28,6 +28,7 @@ kind in the simulated and the hardware station; copied from diagrams/PORTS.md):
 |---|---|---|---|---|
 | motors.position_command | in | 3 | m | absolute target pivot heights z_a, z_b, z_c; a change starts a move (Zaber Move Absolute) |
 | motors.stop | in | 1 | - | > 0.5: stop all stages now (decelerate) and hold; commands ignored until it returns to 0 |
+| motors.speed | in | 3 | m/s | speed limit per stage for moves started after it changes (Zaber Set Target Speed, cmd 42); 0 = the configured speed; optional |
 | motors.position_reported | out | 3 | m | pivot height each stage believes (its microstep count x microstep, in the machine frame) |
 | motors.status | out | 3 | - | Zaber status code per stage: 0 idle, 20 moving, 13 stalled |
 | lasers.distance | out | 3 | m | latest laser reading r_i (held at the last valid value while invalid) |
@@ -106,6 +107,7 @@ def export_station_ports(builder, motors, lasers, probe, tip_port, carriage_port
     """
     builder.ExportInput(motors.GetInputPort("position_command"), "motors.position_command")
     builder.ExportInput(motors.GetInputPort("stop"), "motors.stop")
+    builder.ExportInput(motors.GetInputPort("speed"), "motors.speed")
     builder.ExportOutput(motors.GetOutputPort("position_reported"), "motors.position_reported")
     builder.ExportOutput(motors.GetOutputPort("status"), "motors.status")
     builder.ExportOutput(lasers.GetOutputPort("distance"), "lasers.distance")

@@ -42,7 +42,11 @@ a changed element of ``position_command`` marks that stage pending; pending
 targets are sent (oldest first) through a token bucket of ``zaber_burst``
 messages refilled every ``zaber_spacing_s``, which leaves line time for the
 driver's keep-alive polls (a faster stream would only queue on the wire). A
-target outside the travel is rejected without a move, as in simulation. Stop
+target outside the travel is rejected without a move, as in simulation. A changed
+``speed`` (motors.speed) goes out as Set Target Speed (command 42, one more
+message from the bucket) just before that stage's next Move, so the Move runs at
+it; 0 restores the configured speed; a speed outside the stage's range is
+rejected with its Move (error 42), as in simulation. Stop
 bypasses the bucket (one Stop per device). When ``stop`` returns to 0 the command
 then present counts as seen (only a later change moves), as in simulation.
 Status is 20 while a target is pending or a motion request is outstanding, else
@@ -286,6 +290,8 @@ class _StageMemory(_Memory):
     plans: tuple = (None, None, None)  # dead reckoning of each moving stage's count (see _predict)
     pos_times: tuple = (math.nan, math.nan, math.nan)  # driver position_time last used to check a plan
     stops_sent: int = 0
+    speed_wanted: tuple = (0.0, 0.0, 0.0)  # motors.speed as last read (0: the configured speed) [m/s]
+    speed_sent: tuple = (math.nan, math.nan, math.nan)  # Set Target Speed last sent per stage [m/s]
 
     def __deepcopy__(self, memo):
         return copy.copy(self)
@@ -305,6 +311,7 @@ class ZaberStagesAdapter(_Adapter):
         self.z_min, self.z_max = float(st.z_min), float(st.z_max)
         self.step = float(st.microstep)
         self.speed = float(speed) if speed > 0 else float(st.max_speed)
+        self.max_speed = float(st.max_speed)
         self.accel = float(acceleration) if acceleration > 0 else float(st.max_acceleration)
         if chain_config is None:
             # Message ids pair every reply with its request exactly: a streamed Move supersedes
@@ -320,6 +327,7 @@ class ZaberStagesAdapter(_Adapter):
         self._g_mem = self.DeclareAbstractState(AbstractValue.Make(_StageMemory()))
         self._in_cmd = self.DeclareVectorInputPort("position_command", 3)
         self._in_stop = self.DeclareVectorInputPort("stop", 1)
+        self._in_speed = self.DeclareVectorInputPort("speed", 3)
         self._in_lock = self.DeclareVectorInputPort("interlock", 1)
         self.DeclareStateOutputPort("position_reported", self._g_rep)
         self.DeclareStateOutputPort("status", self._g_status)
@@ -427,6 +435,8 @@ class ZaberStagesAdapter(_Adapter):
         stop = self._in_stop.HasValue(context) and self._in_stop.Eval(context)[0] > 0.5
         lock = self._in_lock.HasValue(context) and self._in_lock.Eval(context)[0] > 0.5
         cmd = tuple(float(v) for v in self._in_cmd.Eval(context)) if self._in_cmd.HasValue(context) else None
+        if self._in_speed.HasValue(context):
+            mem.speed_wanted = tuple(float(v) for v in self._in_speed.Eval(context))
         hold = stop or lock or mem.interlocked or faulted
         if hold:
             if not mem.latched:
@@ -487,7 +497,7 @@ class ZaberStagesAdapter(_Adapter):
                 tol = self.config.track_tolerance
                 if not min(p_lo, p_hi) - tol <= meas <= max(p_lo, p_hi) + tol:  # re-plan from the count
                     v_hi = _predict(plan, t_hi)[1]
-                    durs, accs = sm.plan_move(meas, v_hi, plan[5], *self._speed_accel(i))
+                    durs, accs = sm.plan_move(meas, v_hi, plan[5], *self._speed_accel(i, mem))
                     plan = plans[i] = (t_hi, meas, v_hi, tuple(durs), tuple(accs), plan[5])
             p = _predict(plan, now)[0]
             rep[i] = self.z_min + round((p - self.z_min) / self.step) * self.step
@@ -509,19 +519,34 @@ class ZaberStagesAdapter(_Adapter):
         if not math.isfinite(p):
             plans[i] = None
         else:
-            speed, accel = self._speed_accel(i)
+            speed, accel = self._speed_accel(i, mem)
             if target is None:  # Stop: decelerate to rest
                 target = p + v * abs(v) / (2.0 * accel)
             durs, accs = sm.plan_move(p, v, target, speed, accel)
             plans[i] = (t_arrive, p, v, tuple(durs), tuple(accs), target)
         mem.plans = tuple(plans)
 
-    def _speed_accel(self, i: int) -> tuple[float, float]:
-        """The device's speed and acceleration settings (as read back at open) [m/s, m/s^2]."""
+    def _speed_accel(self, i: int, mem=None) -> tuple[float, float]:
+        """The device's speed and acceleration settings (the last Set Target Speed we sent,
+        else as read back at open) [m/s, m/s^2]."""
         speed, accel = self.chain.speed(i + 1), self.chain.acceleration(i + 1)
+        if mem is not None and math.isfinite(mem.speed_sent[i]):
+            speed = mem.speed_sent[i]
         speed = speed if math.isfinite(speed) and speed > 0 else self.speed
         accel = accel if math.isfinite(accel) and accel > 0 else self.accel
         return speed, accel
+
+    def _wanted_speed(self, mem, i: int) -> float:
+        """motors.speed for stage i, or the configured speed for 0 [m/s]; out of range -> ValueError."""
+        v = mem.speed_wanted[i]
+        if not (0.0 <= v <= self.max_speed * (1 + 1e-12)):
+            raise ValueError(f"motors.speed[{i}] = {v!r} m/s outside [0, {self.max_speed}] m/s "
+                             f"(stage {LEGS[i]}): not sent")
+        v = v if v > 0 else self.speed
+        if self.chain.config.units.speed_to_data(v) <= 0:
+            raise ValueError(f"motors.speed[{i}] = {v!r} m/s is below the device's speed resolution "
+                             f"(stage {LEGS[i]}): not sent")
+        return v
 
     def _send_pending(self, mem, rep, now: float) -> bool:
         """Send pending Moves within the line budget; True if any was sent."""
@@ -537,9 +562,28 @@ class ZaberStagesAdapter(_Adapter):
                                       list(mem.targets))
         order = sorted((i for i in range(3) if pend[i] is not None), key=lambda i: since[i])
         sent = False
+        sent_speed = list(mem.speed_sent)
         for i in order:
             if mem.tokens < 1.0:
                 break
+            try:
+                v = self._wanted_speed(mem, i)
+            except ValueError:
+                pend[i], since[i] = None, math.inf  # rejected like an out-of-range target (Zaber error 42)
+                rej = list(mem.rejected)
+                rej[i] = 42
+                mem.rejected = tuple(rej)
+                continue
+            if v != sent_speed[i]:  # Set Target Speed first: the Move then runs at it
+                if mem.tokens < 2.0:
+                    break
+                try:
+                    self.chain.send_set_speed(i + 1, v)
+                except ZaberError:
+                    pass  # the port failed: the Move below surfaces it through its request
+                sent_speed[i] = v
+                mem.tokens -= 1.0
+                self.commands_sent += 1
             try:
                 reqs[i] = self.chain.send_move_absolute(i + 1, pend[i] - self.z_min)
             except ZaberError as e:  # the port failed: surfaces through the request
@@ -553,6 +597,7 @@ class ZaberStagesAdapter(_Adapter):
             sent = True
         mem.pending, mem.pending_since, mem.requests, mem.targets = (tuple(pend), tuple(since), tuple(reqs),
                                                                      tuple(targets))
+        mem.speed_sent = tuple(sent_speed)
         return sent
 
 

@@ -8,6 +8,11 @@ in   stop (1)                  > 0.5: decelerate all stages and hold; commands a
                                ignored while it is high. When it returns to 0 the
                                command then present counts as seen: only a later
                                change starts a move. Optional.
+in   speed (3, m/s)            per-stage speed limit for the moves that start after it
+                               changes (Zaber Set Target Speed, command 42); 0 = the
+                               configured speed. Outside [0, the stage maximum] the
+                               value is rejected (Zaber error 42, kept in the internal
+                               state) and the speed in effect stays. Optional.
 in   load (3, N)               axial thrust each carriage must deliver (the plant's
                                net actuation). Optional: unconnected = the static
                                load estimate (all the weight at rest) plus the carriage's inertia.
@@ -73,14 +78,16 @@ _DID_NOTHING = EventStatus.DidNothing()
  LOST,  # lost motion (steps counted while stalled)
  STALL, FROZEN,  # stalled flag and the carriage position where it stalled
  MODE,  # 0 normal, 1 homing
- LASTERR) = range(26)
-K = 26
+ LASTERR,
+ SPEED,  # speed limit of new moves (0: the configured speed) [m/s]
+ ) = range(27)
+K = 27
 # After the three stages: [move counter, last zaber sequence, any stage active]
 MOVECOUNT, LASTSEQ, ACTIVE = 3 * K, 3 * K + 1, 3 * K + 2
 N_INTERNAL = 3 * K + 3
 STATUS_IDLE, STATUS_HOMING, STATUS_MOVING, STATUS_STALLED = 0.0, 1.0, 20.0, 13.0
 CMD_HOME, CMD_MOVE_ABS, CMD_MOVE_REL, CMD_STOP = 1, 20, 21, 23
-ERR_ABS_RANGE, ERR_REL_RANGE = 20, 21
+ERR_ABS_RANGE, ERR_REL_RANGE, ERR_SPEED = 20, 21, 42
 NEVER = 1e300
 
 
@@ -157,6 +164,7 @@ class ZaberStages(LeafSystem):
 
         self._in_cmd = self.DeclareVectorInputPort("position_command", 3)
         self._in_stop = self.DeclareVectorInputPort("stop", 1)
+        self._in_speed = self.DeclareVectorInputPort("speed", 3)
         self._in_load = self.DeclareVectorInputPort("load", 3)
         self._in_zaber = self.DeclareVectorInputPort("zaber_command", 4)
         self.DeclareStateOutputPort("true_state", self._g_true)
@@ -231,7 +239,7 @@ class ZaberStages(LeafSystem):
 
     def _set_plan(self, x, i, t, p, v, target, emove):
         o = i * K
-        durs, accs = sm.plan_move(p, v, target, self.speed, self.accel)
+        durs, accs = sm.plan_move(p, v, target, x[o + SPEED] or self.speed, self.accel)
         x[o + T0], x[o + P0], x[o + V0] = t, p, v
         for k in range(4):
             x[o + D0 + k] = durs[k]
@@ -311,17 +319,29 @@ class ZaberStages(LeafSystem):
         cmd = self._in_cmd.Eval(context).tolist() if self._in_cmd.HasValue(context) else None
         stop = self._in_stop.Eval(context)[0] > 0.5 if self._in_stop.HasValue(context) else False
         zab = self._in_zaber.Eval(context).tolist() if self._in_zaber.HasValue(context) else None
+        speed = self._in_speed.Eval(context).tolist() if self._in_speed.HasValue(context) else None
         dv = context.get_discrete_state()
         xv = dv.value(self._gi_int)
         latched = xv[STOPLATCH] > 0.0
         new_cmd = (cmd is not None and not (cmd[0] == xv[LASTCMD] and cmd[1] == xv[K + LASTCMD]
                                             and cmd[2] == xv[2 * K + LASTCMD]))
         new_zab = zab is not None and zab[0] != xv[LASTSEQ]
-        if xv[ACTIVE] == 0.0 and stop == latched and not new_cmd and not new_zab:
+        new_speed = speed is not None and not (speed[0] == xv[SPEED] and speed[1] == xv[K + SPEED]
+                                               and speed[2] == xv[2 * K + SPEED])
+        if xv[ACTIVE] == 0.0 and stop == latched and not new_cmd and not new_zab and not new_speed:
             return _DID_NOTHING  # fast path: nothing moving and nothing new (no state is written)
         x = xv.tolist()
         t = context.get_time()
         dirty = False
+        if new_speed:  # before any command of this update: its moves use the new speed
+            dirty = True
+            for i in range(3):
+                o = i * K
+                if speed[i] != x[o + SPEED]:
+                    if 0.0 <= speed[i] <= self._vmax_stage * (1 + 1e-12):
+                        x[o + SPEED] = speed[i]
+                    else:
+                        x[o + LASTERR] = float(ERR_SPEED)
         if stop != latched or new_cmd or new_zab:
             dirty = True
             true_prev = dv.value(self._gi_true).tolist()

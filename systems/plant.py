@@ -218,7 +218,7 @@ def AddMicroCmmPlant(builder, machine, workpieces, time_step: float, masses: Mas
 
     m = masses or MassEstimates()
     plant, scene_graph = AddMultibodyPlant(MultibodyPlantConfig(
-        time_step=time_step, discrete_contact_approximation="sap"), builder)
+        time_step=time_step, discrete_contact_approximation="sap", use_sampled_output_ports=False), builder)
     plant.set_name("plant")
     h = add_machine_tree(plant, machine, m, position_controlled=True)
     carriages = [h.bodies[f"carriage_{n}"] for n in "abc"]
@@ -447,7 +447,7 @@ def AddMultibodyStation(builder, scenario, machine, z0, laser_history: int = Non
     ``laser_history``: the lasers' history mode (default ``LASER_HISTORY``; 0 = one
     Python update per plant step; both give the same readings).
     """
-    from pydrake.systems.primitives import MatrixGain
+    from pydrake.systems.primitives import MatrixGain, ZeroOrderHold
 
     from systems.lasers import LegsHistory, OptoNcdtLasers
     from systems.motors import TimeLinearCarriages, ZaberStages
@@ -470,7 +470,13 @@ def AddMultibodyStation(builder, scenario, machine, z0, laser_history: int = Non
     ff = builder.AddNamedSystem("gravity_feed_forward", GravityFeedForward(plant, h, u0))
     builder.Connect(plant.get_state_output_port(), ff.get_input_port(0))
     builder.Connect(ff.GetOutputPort("actuation"), plant.get_actuation_input_port(h.instance))
-    builder.Connect(plant.get_net_actuation_output_port(h.instance), motors.GetInputPort("load"))
+    # The stages' thrust: the plant's net actuation sampled (C++) at the motors' update, in
+    # the same discrete pass as the plant's step, so it reuses that step's SAP solution
+    # (an unsampled read between steps would solve SAP again); the motors see it one
+    # update period old.
+    load = builder.AddNamedSystem("stage_load", ZeroOrderHold(motors.period, 3))
+    builder.Connect(plant.get_net_actuation_output_port(h.instance), load.get_input_port())
+    builder.Connect(load.get_output_port(), motors.GetInputPort("load"))
 
     legs = builder.AddNamedSystem("legs", MatrixGain(_selection(
         [(j.position_start(), 1.0) for j in h.slide_joints], nx)))

@@ -5,9 +5,11 @@ Ports
 in   tip_pose (12)          [analytic mode] tip (ball centre, m) and R body->machine
                             row-major; the probe axis is the body z axis
 in   query_object           [query mode] SceneGraph QueryObject
-out  triggered (1)          1 while the probe is triggered
+out  triggered (1)          1 while the probe is triggered (evaluated when read)
 out  overtravel (1)         1 while the stylus is beyond its overtravel: an
                             emergency stop (not latched here: the controller latches)
+out  switch (3)             [triggered, overtravel, s]: the switch evaluated now (the
+                            two outputs above read it; cached per time step)
 out  signed_distance (1, m) ball surface to the nearest workpiece (diagnostic;
                             negative = stylus deflection); not a station port
 out  tip_position (3, m)    the stylus ball's centre (analytic mode: from tip_pose;
@@ -39,12 +41,16 @@ no SceneGraph primitive for its bore, so rings use the exact analytic distance
 (``ring_distance``) from the ball's pose. Analytic mode uses
 ``sphere_distance``/``ring_distance``/``block_distance`` for all.
 
-Cost: one periodic update per ``update_period`` (1 ms). While the ball is far
-from every workpiece the distance is not recomputed until the tip could have
-moved that far at ``max_tip_speed`` (a bound), so free moves cost one cheap
-event per period; such an event reports that it did nothing
-(``EventStatus.DidNothing``), so the framework keeps the state and everything
-computed from it (the controller's stop interlock reads the probe).
+Timing: the TP8 is a mechanical switch and has no sampling of its own; whoever
+reads it samples it (the controller's stop interlock at the motors' update, the
+controller at its rate, a PC polling a modem line on hardware). So ``triggered``
+and ``overtravel`` are computed from the present pose whenever they are read,
+with the seat's state (latched or seated, the re-seat draw counter) as the
+hysteresis. One periodic update every ``update_period`` (5 ms) folds the switch
+into that state (latch, re-seat: a new repeatability draw) and refreshes a skip
+bound: while the ball is far from every workpiece, no distance is computed
+until the tip could have moved that far at ``max_tip_speed``, and such an
+update reports that it did nothing (``EventStatus.DidNothing``).
 """
 import math
 
@@ -148,18 +154,23 @@ class TouchTriggerProbe(LeafSystem):
             self._wps.append((wp.kind, [float(v) for v in wp.position], float(wp.radius), [float(v) for v in wp.size]))
         self._geom = None  # query mode: (ball geometry id, [workpiece geometry id or None])
         self._g_trig = self.DeclareDiscreteState(np.zeros(1))
-        self._g_over = self.DeclareDiscreteState(np.zeros(1))
         self._g_sd = self.DeclareDiscreteState(np.array([1.0]))
         # internal: [draw counter, next time a distance is needed]
         self._g_int = self.DeclareDiscreteState(np.array([0.0, 0.0]))
-        self._gi_trig, self._gi_over, self._gi_sd, self._gi_int = (
-            int(self._g_trig), int(self._g_over), int(self._g_sd), int(self._g_int))
+        self._gi_trig, self._gi_sd, self._gi_int = int(self._g_trig), int(self._g_sd), int(self._g_int)
         if mode == "analytic":
             self._in = self.DeclareVectorInputPort("tip_pose", 12)
         else:
             self._in = self.DeclareAbstractInputPort("query_object", AbstractValue.Make(QueryObject()))
-        self.DeclareStateOutputPort("triggered", self._g_trig)
-        self.DeclareStateOutputPort("overtravel", self._g_over)
+        # The switch is evaluated when read (a mechanical switch has no sampling of its own;
+        # the reader samples it): cached per time step; the state is the seat's latch.
+        prereq = {self.time_ticket(), self.discrete_state_ticket(self._g_trig),
+                  self.discrete_state_ticket(self._g_int), self.discrete_state_ticket(self._g_sd), self._in.ticket()}
+        self._switch = self.DeclareVectorOutputPort("switch", 3, self._calc_switch, prerequisites_of_calc=prereq)
+        self.DeclareVectorOutputPort("triggered", 1, lambda c, o: o.SetAtIndex(0, self._switch.Eval(c)[0]),
+                                     prerequisites_of_calc=prereq)
+        self.DeclareVectorOutputPort("overtravel", 1, lambda c, o: o.SetAtIndex(0, self._switch.Eval(c)[1]),
+                                     prerequisites_of_calc=prereq)
         self.DeclareStateOutputPort("signed_distance", self._g_sd)
         self.DeclareVectorOutputPort("tip_position", 3, self._calc_tip,
                                      prerequisites_of_calc={self._in.ticket()})
@@ -207,15 +218,16 @@ class TouchTriggerProbe(LeafSystem):
                 best_s, best_n = s, n
         return best_s, best_n, R
 
-    def _update(self, context, discrete_state):
+    def _evaluate(self, context):
+        """The switch now from the seat's state: (triggered, overtravel, s, draw counter,
+        next time a distance is needed, far) where far = nothing was computed."""
         t = context.get_time()
         dv = context.get_discrete_state()
         k, t_next = dv.value(self._gi_int).tolist()
-        if t < t_next:
-            # Far from every workpiece (and not triggered): nothing can have changed. Did
-            # nothing: the framework keeps the state (and what depends on it) as it is.
-            return _DID_NOTHING
-        trig0 = trig = dv.value(self._gi_trig)[0]
+        trig = dv.value(self._gi_trig)[0]
+        if trig == 0.0 and t < t_next:
+            # Far from every workpiece: the tip cannot have closed the gap yet.
+            return 0.0, 0.0, dv.value(self._gi_sd)[0], k, t_next, True
         s, n, R = self.distance(context)
         # deflection direction in the probe frame: n_p = R^T n
         n_p = [R[0][j] * n[0] + R[1][j] * n[1] + R[2][j] * n[2] for j in range(3)]
@@ -239,14 +251,23 @@ class TouchTriggerProbe(LeafSystem):
             lateral = delta * math.sqrt(max(0.0, 1.0 - n_p[2] * n_p[2]))
             if lateral > self.lateral_limit or axial > self.axial_limit or -axial > self.down_limit:
                 over = 1.0
-        # Skip re-evaluation until the tip could have closed the gap (with margin).
+        # Skip distances until the tip could have closed the gap (with margin).
         margin = 1e-4
         if s > margin and self.vmax > 0.0 and trig == 0.0:
             t_next = t + (s - margin) / self.vmax
         else:
             t_next = t
-        if trig != trig0:  # (the update starts from the present values)
-            discrete_state.get_mutable_vector(self._gi_trig).SetAtIndex(0, trig)
-        discrete_state.get_mutable_vector(self._gi_over).SetAtIndex(0, over)
+        return trig, over, s, k, t_next, False
+
+    def _calc_switch(self, context, out):
+        trig, over, s, _, _, _ = self._evaluate(context)
+        out.SetFromVector([trig, over, s])
+
+    def _update(self, context, discrete_state):
+        trig, over, s, k, t_next, far = self._evaluate(context)
+        if far:
+            # Did nothing: the framework keeps the state (and what depends on it) as it is.
+            return _DID_NOTHING
+        discrete_state.get_mutable_vector(self._gi_trig).SetAtIndex(0, trig)
         discrete_state.get_mutable_vector(self._gi_sd).SetAtIndex(0, s)
         discrete_state.get_mutable_value(self._gi_int)[:] = [k, t_next]

@@ -203,6 +203,10 @@ class JobStatus:
     t_mode: float = 0.0
 
 
+_NO_SPEED = np.zeros(3)
+_NO_SPEED.flags.writeable = False
+
+
 @dataclass
 class ControllerState:
     mode: Mode = Mode.INIT
@@ -235,6 +239,7 @@ class ControllerState:
     s_slow: float = 0.0  # the slow second touch starts here
     rep_prev: np.ndarray = field(default_factory=lambda: np.zeros(3))  # stage readings one tick earlier
     speed: float = 0.0
+    v_stage: np.ndarray = field(default_factory=lambda: _NO_SPEED)  # motors.speed (0: configured) [m/s]
     touch: int = 0
     retries: int = 0  # re-searches after a slow touch found no surface
     t_point: float = 0.0
@@ -308,6 +313,7 @@ class SequentialController(LeafSystem):
             "motors.stop", 1, self._calc_stop,
             prerequisites_of_calc={self.abstract_state_ticket(self._g),
                                    self._in["probe.triggered"].ticket(), self._in["probe.overtravel"].ticket()})
+        self.DeclareVectorOutputPort("motors.speed", 3, self._calc_speed, prerequisites_of_calc=state)
         self.DeclareVectorOutputPort("target_tip", 3, self._calc_request, prerequisites_of_calc=state)
         self.DeclareAbstractOutputPort("status", lambda: Value(JobStatus()), self._calc_status,
                                        prerequisites_of_calc=state)
@@ -335,6 +341,9 @@ class SequentialController(LeafSystem):
                 stop = True
         out.SetAtIndex(0, 1.0 if stop else 0.0)
 
+    def _calc_speed(self, context, out: BasicVector):
+        out.SetFromVector(context.get_abstract_state(self._g).get_value().v_stage)
+
     def _calc_request(self, context, out: BasicVector):
         out.SetFromVector(self._st(context).request)
 
@@ -358,6 +367,7 @@ class SequentialController(LeafSystem):
 
     # ------------------------------------------------------------------ helpers
     def _enter(self, s: ControllerState, mode: Mode, t: float):
+        s.v_stage = _NO_SPEED
         s.mode = mode
         s.t_mode = t
         s.wait = Wait.NONE
@@ -399,8 +409,21 @@ class SequentialController(LeafSystem):
         s.request = np.asarray(tip, float).copy()
         self._wait(s, Wait.PLAN, t, self.job.plan_timeout)
 
-    def _plan_ready(self, s: ControllerState, plan: Plan) -> bool:
-        return plan.matches(s.request)
+    def _planned(self, s: ControllerState, t: float, context, what: str = "") -> Plan | None:
+        """The planner's answer to the present request, or None: not there yet, or
+        unreachable (then the fault "<what><the planner's reason>" is set)."""
+        plan: Plan = self._in_plan.Eval(context)
+        if not plan.matches(s.request):
+            return None
+        if not plan.reachable:
+            self._fault(s, t, f"{what}{plan.reason}")
+            return None
+        return plan
+
+    def _sample_when_moved(self, s: ControllerState, t: float, rep, status):
+        """MOVE -> SAMPLES once every stage of the move is idle at its command."""
+        if self._move_done(s, rep, status):
+            self._wait(s, Wait.SAMPLES, t, self.job.sample_timeout)
 
     def _start_move(self, s: ControllerState, z, mask, t: float):
         self._command(s, z, mask)
@@ -474,8 +497,16 @@ class SequentialController(LeafSystem):
             thr = s.s_slow
             if s.s < thr:
                 s.s = min(s.s + step, thr)
-            else:
-                s.s = min(s.s + self.job.touch_speed * self.period, s.s_end)
+            elif s.s < s.s_end:
+                # The slow part is one move per stage (not a stream of tiny ones): each
+                # stage's speed limit (motors.speed, Zaber Set Target Speed) is its share
+                # of the line's stage travel, so the stages arrive together and the tip
+                # runs along the line at touch_speed (over these tens of um the line is
+                # straight in stage space). Floor: one microstep per second.
+                dz = np.abs(self._z_at(s, s.s_end) - self._z_at(s, s.s))
+                v = dz * (self.job.touch_speed / (s.s_end - s.s))
+                s.v_stage = np.maximum(v, self.machine.stage.microstep)
+                s.s = s.s_end
         elif s.s_end >= s.s:
             s.s = min(s.s + step, s.s_end)
         else:
@@ -577,6 +608,9 @@ class SequentialController(LeafSystem):
                 s.stop = True
                 self._wait(s, Wait.IDLE, t, job.stop_timeout)
                 return
+            if s.s_slow <= s.s < s.s_end and not (np.all(status == MOTOR_IDLE) and
+                                                  np.all(np.abs(rep - s.z_cmd) <= self._zq_tol)):
+                return  # the fast part comes to rest at the slow-touch start before the slow move
             if self._stream_step(s) and np.all(status == MOTOR_IDLE) and \
                     np.all(np.abs(rep - s.z_cmd) <= self._zq_tol):
                 if s.s < s.s_grid[-1]:
@@ -680,11 +714,8 @@ class SequentialController(LeafSystem):
             self._request_plan(s, wps[s.wp], t)
             return
         if s.wait == Wait.PLAN:
-            plan: Plan = self._in_plan.Eval(context)
-            if not self._plan_ready(s, plan):
-                return
-            if not plan.reachable:
-                self._fault(s, t, f"unreachable transit waypoint: {plan.reason}")
+            plan = self._planned(s, t, context, "unreachable transit waypoint: ")
+            if plan is None:
                 return
             s.z_target = plan.z.copy()
             s.stage = 0
@@ -718,11 +749,8 @@ class SequentialController(LeafSystem):
     def _do_position_sequential(self, s: ControllerState, t, rep, status, context):
         job = self.job
         if s.wait == Wait.PLAN:
-            plan: Plan = self._in_plan.Eval(context)
-            if not self._plan_ready(s, plan):
-                return
-            if not plan.reachable:
-                self._fault(s, t, plan.reason)
+            plan = self._planned(s, t, context)
+            if plan is None:
                 return
             s.z_plan = plan.z.copy()
             s.stage, s.it, s.corr = 0, 0, np.zeros(3)
@@ -732,8 +760,7 @@ class SequentialController(LeafSystem):
             return
         k, held = SEQ_ORDER[s.stage]
         if s.wait == Wait.MOVE:
-            if self._move_done(s, rep, status):
-                self._wait(s, Wait.SAMPLES, t, job.sample_timeout)
+            self._sample_when_moved(s, t, rep, status)
             return
         if s.wait == Wait.SAMPLES:
             win = self._window_ready(context, rep)
@@ -782,11 +809,8 @@ class SequentialController(LeafSystem):
         job = self.job
         target = self.targets[s.point].waypoints[-1]
         if s.wait == Wait.PLAN:
-            plan: Plan = self._in_plan.Eval(context)
-            if not self._plan_ready(s, plan):
-                return
-            if not plan.reachable:
-                self._fault(s, t, plan.reason)
+            plan = self._planned(s, t, context)
+            if plan is None:
                 return
             if s.it == 0:
                 s.z_plan = plan.z.copy()
@@ -797,8 +821,7 @@ class SequentialController(LeafSystem):
                 self._start_move(s, plan.z, np.ones(3, bool), t)
             return
         if s.wait == Wait.MOVE:
-            if self._move_done(s, rep, status):
-                self._wait(s, Wait.SAMPLES, t, job.sample_timeout)
+            self._sample_when_moved(s, t, rep, status)
             return
         if s.wait == Wait.SAMPLES:
             est = self._estimate_ready(context, rep)
@@ -838,11 +861,8 @@ class SequentialController(LeafSystem):
             if trig:
                 self._fault(s, t, "probe triggered before the approach started")
                 return
-            plan: Plan = self._in_plan.Eval(context)
-            if not self._plan_ready(s, plan):
-                return
-            if not plan.reachable:
-                self._fault(s, t, f"approach line: {plan.reason}")
+            plan = self._planned(s, t, context, "approach line: ")
+            if plan is None:
                 return
             s.n_planned += 1
             Z = s.z_grid.copy()

@@ -264,8 +264,8 @@ def _closed_loop(scenario, targets, job):
     b.Connect(pl.GetOutputPort("plan"), c.GetInputPort("plan"))
     b.Connect(es.GetOutputPort("estimate"), c.GetInputPort("estimate"))
     b.Connect(es.GetOutputPort("window"), c.GetInputPort("window"))
-    b.Connect(c.GetOutputPort("motors.position_command"), st.GetInputPort("motors.position_command"))
-    b.Connect(c.GetOutputPort("motors.stop"), st.GetInputPort("motors.stop"))
+    for n in ("motors.position_command", "motors.stop", "motors.speed"):
+        b.Connect(c.GetOutputPort(n), st.GetInputPort(n))
     d = b.Build()
     sim = Simulator(d)
     sim.Initialize()

@@ -13,7 +13,7 @@ from analysis import stage_model as sm
 from analysis.machine import load_machine
 from diagrams.scenario import ComponentModels, LaserModel, MotorModel, ProbeModel, Workpiece
 from systems.lasers import OptoNcdtLasers
-from systems.motors import LASTERR, ZaberStages
+from systems.motors import LASTERR, SPEED, ZaberStages
 from systems.probe import (TouchTriggerProbe, block_distance, pretravel, ring_distance, sphere_distance)
 
 MACHINE = load_machine("thesis_prototype")
@@ -155,6 +155,24 @@ def test_stop_decelerates_and_ignores_commands():
     rig.command([0.0, 0.0, 0.0])
     rig.run_until_idle(6.0)
     assert rig.true()[0] == pytest.approx(0.0, abs=1e-12)
+
+
+def test_speed_port_sets_the_speed_of_the_next_moves():
+    """motors.speed (Zaber Set Target Speed): a move started after it runs at that speed
+    (duration D/v + v/a); 0 = the configured speed; out of range is rejected (error 42)."""
+    rig = StageRig(IDEAL)
+    a = rig.sys.accel
+    rig.sys.GetInputPort("speed").FixValue(rig.ctx, [1e-3, 0.0, 0.0])
+    rig.command([2e-3, 2e-3, 0.0])
+    t_a = rig.run_until_idle(5.0, stage=0)
+    assert abs(t_a - (2e-3 / 1e-3 + 1e-3 / a)) <= rig.sys.period + 1e-9
+    v = rig.sys.speed  # stage b at the configured speed: long done
+    assert rig.status()[1] == 0 and rig.true()[1] == pytest.approx(2e-3, abs=1e-12)
+    assert sm.trapezoid_duration(2e-3, v, a) < 0.6 * t_a
+    rig.sys.GetInputPort("speed").FixValue(rig.ctx, [-1e-3, 2 * MACHINE.stage.max_speed, 0.0])
+    rig.advance(rig.ctx.get_time() + 0.05)
+    np.testing.assert_array_equal(rig.sys.internal(rig.ctx, LASTERR)[:2], [42, 42])
+    np.testing.assert_array_equal(rig.sys.internal(rig.ctx, SPEED), [1e-3, 0.0, 0.0])  # unchanged
 
 
 def test_travel_limits_reject_target():
@@ -458,6 +476,25 @@ def test_ideal_probe_triggers_at_contact():
     assert rig.at(top + [0, 0, 1e-9], 0.001) == (0.0, 0.0)
     assert rig.at(top - [0, 0, 1e-12], 0.002)[0] == 1.0  # s <= 0: contact
     assert rig.at(top + [0, 0, 1e-9], 0.003)[0] == 0.0  # re-seats as soon as s > 0
+
+
+def test_probe_switch_is_evaluated_when_read():
+    """The TP8 is a switch: its outputs follow the present pose at any read, between the
+    seat-state updates (here 50 ms apart), with the latch as hysteresis."""
+    rig = ProbeRig(only(probe_pretravel=True), model=ProbeModel(update_period=0.05))
+    top = np.array([0.0, 0.0, -0.33 + 0.0125 + 0.002])
+    assert rig.at(top + [0, 0, 1e-4], 0.001) == (0.0, 0.0)
+    assert rig.at(top - [0, 0, 20e-6], 0.002) == (1.0, 0.0)  # no update since t = 0: read-time switch
+    assert rig.at(top - [0, 0, 5.6e-3], 0.003) == (1.0, 1.0)  # overtravel at once too
+    assert rig.at(top + [0, 0, 1e-4], 0.004) == (0.0, 0.0)  # released as soon as it is free
+    rig.at(top - [0, 0, 20e-6], 0.06)  # the update at 50 ms latched it
+    assert rig.sys.GetOutputPort("triggered").Eval(rig.ctx)[0] == 1.0
+    # latched: the hysteresis keeps it triggered between half the trigger deflection (~1 um
+    # here) and the trigger deflection (~2 um); seated, the same deflection does not trigger
+    mid = top - [0, 0, 0.75 * ProbeModel().pretravel_z]
+    assert rig.at(mid, 0.061)[0] == 1.0
+    rig.at(top + [0, 0, 1e-4], 0.12)  # free across the update at 100 ms: seated again
+    assert rig.at(mid, 0.121)[0] == 0.0
 
 
 def test_pretravel_direction_dependent():

@@ -299,3 +299,42 @@ def test_message_ids_never_pair_a_poll_with_a_long_move():
             assert len(emu.received) - n0 > 260  # more messages than ids (251)
             assert abs(final - 0.106) < 1e-6
             assert all(s.fault is None for s in chain.latest().stages)
+
+
+def test_speed_port_sends_set_target_speed_before_the_move(rig):
+    """motors.speed goes out as Zaber command 42 just before that stage's Move (cmd 20), and
+    0 restores the configured speed; the emulated stage then moves at that speed."""
+    from hw_interface.zaber_binary import decode_message
+
+    _, emu, station, sim, ctx = rig
+    motors = station.hardware.motors
+    units = motors.chain.config.units
+    z0 = station.hardware.motors.positions()
+    cmd = station.GetInputPort("motors.position_command")
+    speed = station.GetInputPort("motors.speed")
+    cmd.FixValue(ctx, z0)
+    speed.FixValue(ctx, [1e-3, 0.0, 0.0])
+    sim.Initialize()
+    sim.AdvanceTo(0.05)
+    n0 = len(emu.zaber.received)
+    cmd.FixValue(ctx, z0 + np.array([0.3e-3, 0.3e-3, 0.0]))
+    assert _advance_until(sim, ctx, lambda: np.all(_out(station, ctx, "motors.status") == 0), 3.0)
+    msgs = [decode_message(r, message_ids=True) for r in emu.zaber.received[n0:]]
+    sent = [(m.device, m.command, m.data) for m in msgs if m.command in (20, 42)]
+    dev1 = [c for c in sent if c[0] == 1]
+    dev2 = [c for c in sent if c[0] == 2]
+    assert dev1[0] == (1, 42, units.speed_to_data(1e-3)) and dev1[1][1] == 20, sent
+    assert dev2[0] == (2, 42, units.speed_to_data(motors.speed)) and dev2[1][1] == 20, sent  # 0: configured
+    assert not any(c[0] == 3 for c in sent)  # stage c did not move: nothing sent
+    assert motors.chain.speed(1) == pytest.approx(1e-3, rel=1e-3)
+    np.testing.assert_allclose(_out(station, ctx, "motors.position_reported")[:2], z0[:2] + 0.3e-3,
+                               atol=0.51 * MACHINE.stage.microstep)
+    # Back to 0: the configured speed is sent again before stage a's next move.
+    speed.FixValue(ctx, [0.0, 0.0, 0.0])
+    n1 = len(emu.zaber.received)
+    cmd.FixValue(ctx, z0)
+    assert _advance_until(sim, ctx, lambda: np.all(_out(station, ctx, "motors.status") == 0), 3.0)
+    msgs = [decode_message(r, message_ids=True) for r in emu.zaber.received[n1:]]
+    dev1 = [(m.command, m.data) for m in msgs if m.device == 1 and m.command in (20, 42)]
+    assert dev1[0] == (42, units.speed_to_data(motors.speed)) and dev1[1][0] == 20
+    assert station.hardware.faults(ctx) == []

@@ -32,7 +32,7 @@ def stations():
 
 def test_ports_match_ports_md(stations):
     spec = ports_from_markdown(PORTS_MD.read_text())
-    assert len(spec) == 12
+    assert len(spec) == 13
     import diagrams.station as station_module
 
     assert ports_from_markdown(station_module.__doc__) == spec  # the docstring carries the table

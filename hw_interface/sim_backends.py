@@ -109,6 +109,9 @@ class SimulatedMachine:
         self._zab = self.stages.GetInputPort("zaber_command")
         self._seq = 0
         self._zab.FixValue(self._sctx, [0.0, 0.0, 0.0, 0.0])
+        self._speed_in = self.stages.GetInputPort("speed")  # per-device target speed (0: configured)
+        self._speeds = [0.0, 0.0, 0.0]
+        self._speed_in.FixValue(self._sctx, self._speeds)
         self._ts = float(self.stages.period)
         self._ks = 0  # index of the next stage update instant (k * ts)
         self._pending: list[list] = []  # [axis, command, data, speed, accel] in arrival order
@@ -155,9 +158,11 @@ class SimulatedMachine:
         if self._pending:
             axis, cmd, data, speed, accel = self._pending.pop(0)
             if speed is not None and speed > 0:
-                self.stages.speed = min(float(speed), float(self.machine.stage.max_speed))
+                # The device's Set Target Speed: the stage model's speed input, per device.
+                self._speeds[axis] = min(float(speed), float(self.machine.stage.max_speed))
+                self._speed_in.FixValue(ctx, self._speeds)
             if accel is not None and accel > 0 and math.isfinite(accel):
-                self.stages.accel = float(accel)
+                self.stages.accel = float(accel)  # one acceleration for all (the adapter sets all alike)
             self._seq += 1
             self._zab.FixValue(ctx, [float(self._seq), float(axis + 1), float(cmd), float(data)])
         ctx.SetDiscreteState(self.stages.EvalUniquePeriodicDiscreteUpdate(ctx))

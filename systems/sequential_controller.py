@@ -769,8 +769,10 @@ class SequentialController(LeafSystem):
             legs = win.legs
             s.legs_last = legs.copy()
             # Thesis step 5-6: z_k* = z_held + dz from the law of cosines between legs k and
-            # held; z_held is the stationary motor's own position (its reading).
-            z_est, ok = K.sequential_pivot_heights(self.machine, held, rep[held], legs[None], s.z_cmd[None])
+            # held; z_held is the stationary motor's own position: its reading, backlash-
+            # compensated by the estimator (z_carriage; the raw reading without compensation).
+            z_held = win.z_carriage[held] if np.isfinite(win.z_carriage[held]) else rep[held]
+            z_est, ok = K.sequential_pivot_heights(self.machine, held, z_held, legs[None], s.z_cmd[None])
             z_k = float(z_est[0, k])
             err = float(s.z_plan[k] - z_k)
             s.it += 1

@@ -338,3 +338,28 @@ def test_speed_port_sends_set_target_speed_before_the_move(rig):
     dev1 = [(m.command, m.data) for m in msgs if m.device == 1 and m.command in (20, 42)]
     assert dev1[0] == (42, units.speed_to_data(motors.speed)) and dev1[1][0] == 20
     assert station.hardware.faults(ctx) == []
+
+
+def test_simulated_machine_moves_each_device_at_its_own_speed():
+    """Set Target Speed is per device: behind the emulator, two stages given different speeds
+    finish the same move after D/v + v/a each (the stage model's speed input, per device)."""
+    sc = default_scenario()
+    sc.components.ideal = True
+    t = [0.0]
+    sim = SimulatedMachine(sc, clock=lambda: t[0])
+    be = sim.stage_backend
+    p0 = [be.position(i) for i in range(3)]
+    accel = MACHINE.stage.max_acceleration
+    D = 1e-3
+    be.move_to(0, p0[0] + D, 1e-3, accel)
+    be.move_to(1, p0[1] + D, 2e-3, accel)
+    done = {}
+    while len(done) < 2 and t[0] < 3.0:
+        t[0] += 1e-3
+        for i in (0, 1):
+            if i not in done and not be.is_moving(i):
+                done[i] = t[0]
+    for i, v in ((0, 1e-3), (1, 2e-3)):
+        # latency: the command waits for the next stage update, the end shows at an update
+        assert abs(done[i] - (D / v + v / accel)) <= 2 * sim.stages.period + 2e-3, (i, done)
+        assert be.position(i) == pytest.approx(p0[i] + D, abs=0.51 * MACHINE.stage.microstep)

@@ -111,17 +111,22 @@ def _fmt(v, nd=6):
     return str(v)
 
 
-def _am_columns(am, i, sources):
+def _sigma_cov_columns(res, i, prefix):
+    """The sigma, sigma_vol, e_vol [um] and covariance [um^2] values of row i, AM or MC."""
     um, um2 = 1e6, 1e12
+    vals = {f"{prefix}_sigma_{ax}_um": res.sigma[i, a] * um for a, ax in enumerate("xyz")}
+    vals[f"{prefix}_sigma_vol_um"] = res.sigma_vol[i] * um
+    vals[f"{prefix}_e_vol_um"] = res.e_vol[i] * um
+    for name, a, b in COV_TERMS:
+        vals[f"{prefix}_cov_{name}_um2"] = res.cov[i, a, b] * um2
+    return vals
+
+
+def _am_columns(am, i, sources):
+    um = 1e6
     row = {}
     ok = am.status[i] == "ok"
-    vals = {
-        "am_sigma_x_um": am.sigma[i, 0] * um, "am_sigma_y_um": am.sigma[i, 1] * um,
-        "am_sigma_z_um": am.sigma[i, 2] * um, "am_sigma_vol_um": am.sigma_vol[i] * um,
-        "am_e_vol_um": am.e_vol[i] * um,
-    }
-    for name, a, b in COV_TERMS:
-        vals[f"am_cov_{name}_um2"] = am.cov[i, a, b] * um2
+    vals = _sigma_cov_columns(am, i, "am")
     for a, ax in enumerate("xyz"):
         vals[f"am_bias_{ax}_um"] = am.bias[i, a] * um
     tot = am.sigma_vol[i] ** 2
@@ -133,15 +138,9 @@ def _am_columns(am, i, sources):
 
 
 def _mc_columns(mc, i, cov_pct):
-    um, um2 = 1e6, 1e12
+    um = 1e6
     ok = mc.trials[i] > 0
-    vals = {
-        "mc_sigma_x_um": mc.sigma[i, 0] * um, "mc_sigma_y_um": mc.sigma[i, 1] * um,
-        "mc_sigma_z_um": mc.sigma[i, 2] * um, "mc_sigma_vol_um": mc.sigma_vol[i] * um,
-        "mc_e_vol_um": mc.e_vol[i] * um,
-    }
-    for name, a, b in COV_TERMS:
-        vals[f"mc_cov_{name}_um2"] = mc.cov[i, a, b] * um2
+    vals = _sigma_cov_columns(mc, i, "mc")
     for a, ax in enumerate("xyz"):
         vals[f"mc_mean_{ax}_um"] = mc.mean[i, a] * um
     for a, ax in enumerate("xyz"):

@@ -360,37 +360,15 @@ def _plt():
     return plt
 
 
-def _fig_states(res: CaseResult, path: Path, title: str) -> None:
+def _fig_three_panels(path: Path, title: str, labels, draw, legend: bool) -> None:
+    """Three stacked panels over t; ``draw(i, ax)`` plots the curves of panel i."""
     plt = _plt()
-    labels = ("x [m]", "theta [rad]", "x3 [m]")
     fig, axs = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
     for i, ax in enumerate(axs):
-        ax.plot(res.t, res.z[i], label="actual")
-        ax.plot(res.t, res.ref[i], "--", label="desired")
+        draw(i, ax)
         ax.set_ylabel(labels[i])
         ax.grid(True)
-    axs[0].legend(loc="upper right")
-    axs[0].set_title(title)
-    axs[-1].set_xlabel("t [s]")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-
-
-def _fig_errors(res: CaseResult, path: Path, title: str) -> None:
-    plt = _plt()
-    e, _ = res.errors()
-    labels = ("x - x_d [m]", "theta - theta_d [rad]", "x3 - x3_d [m]")
-    fig, axs = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
-    for i, ax in enumerate(axs):
-        ax.plot(res.t, e[i])
-        if res.config.boundary_layer:
-            bnd = res.config.bound_q_tilde
-            ax.axhline(bnd, color="r", ls=":", lw=1, label="phi/lambda")
-            ax.axhline(-bnd, color="r", ls=":", lw=1)
-        ax.set_ylabel(labels[i])
-        ax.grid(True)
-    if res.config.boundary_layer:
+    if legend:
         axs[0].legend(loc="upper right")
     axs[0].set_title(title)
     axs[-1].set_xlabel("t [s]")
@@ -399,19 +377,29 @@ def _fig_errors(res: CaseResult, path: Path, title: str) -> None:
     plt.close(fig)
 
 
+def _fig_states(res: CaseResult, path: Path, title: str) -> None:
+    def draw(i, ax):
+        ax.plot(res.t, res.z[i], label="actual")
+        ax.plot(res.t, res.ref[i], "--", label="desired")
+    _fig_three_panels(path, title, ("x [m]", "theta [rad]", "x3 [m]"), draw, legend=True)
+
+
+def _fig_errors(res: CaseResult, path: Path, title: str) -> None:
+    e, _ = res.errors()
+
+    def draw(i, ax):
+        ax.plot(res.t, e[i])
+        if res.config.boundary_layer:
+            bnd = res.config.bound_q_tilde
+            ax.axhline(bnd, color="r", ls=":", lw=1, label="phi/lambda")
+            ax.axhline(-bnd, color="r", ls=":", lw=1)
+    _fig_three_panels(path, title, ("x - x_d [m]", "theta - theta_d [rad]", "x3 - x3_d [m]"), draw,
+                      legend=res.config.boundary_layer)
+
+
 def _fig_inputs(res: CaseResult, path: Path, title: str) -> None:
-    plt = _plt()
-    labels = ("tau1 [N]", "tau2 [N m]", "tau3 [N]")
-    fig, axs = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
-    for i, ax in enumerate(axs):
-        ax.plot(res.t, res.tau[i])
-        ax.set_ylabel(labels[i])
-        ax.grid(True)
-    axs[0].set_title(title)
-    axs[-1].set_xlabel("t [s]")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _fig_three_panels(path, title, ("tau1 [N]", "tau2 [N m]", "tau3 [N]"),
+                      lambda i, ax: ax.plot(res.t, res.tau[i]), legend=False)
 
 
 def _fig_estimates(res: CaseResult, path: Path, title: str, names) -> None:

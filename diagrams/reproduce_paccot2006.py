@@ -527,6 +527,20 @@ def write_figures(results: dict, idc: dict | None, out: Path) -> list[str]:
         plt.close(fig)
         files.append(name)
 
+    def finish(fig, ax, ylabel, title, name, which="major"):
+        ax.set_ylabel(ylabel)
+        ax.set_xlabel("t [s]")
+        ax.grid(True, which=which)
+        ax.legend(fontsize=8)
+        ax.set_title(title)
+        save(fig, name)
+
+    def orientation_fig(names, title, name):
+        fig, ax = plt.subplots(figsize=(8, 3.5))
+        for n in names:
+            ax.plot(results[n].t, np.degrees(results[n].angle_error), label=n)
+        finish(fig, ax, "orientation error [deg]", title, name)
+
     def err(r):
         return (r.tip_true - r.tip_ref) * 1e6
 
@@ -545,37 +559,17 @@ def write_figures(results: dict, idc: dict | None, out: Path) -> list[str]:
         ax[0].set_title("Fig. 12 analogue: tip position error, FK-based vs laser-based CTC (1 kHz)")
         ax[-1].set_xlabel("t [s]")
         save(fig, "fig12_position_error_1kHz.png")
-        fig, ax = plt.subplots(figsize=(8, 3.5))
-        for name in ("fk_1kHz", "joint_1kHz", "laser_1kHz"):
-            if name in results:
-                ax.plot(results[name].t, np.degrees(results[name].angle_error), label=name)
-        ax.set_ylabel("orientation error [deg]")
-        ax.set_xlabel("t [s]")
-        ax.grid(True)
-        ax.legend(fontsize=8)
-        ax.set_title("Fig. 13 analogue: tetrahedron orientation error (1 kHz)")
-        save(fig, "fig13_orientation_error_1kHz.png")
+        orientation_fig([n for n in ("fk_1kHz", "joint_1kHz", "laser_1kHz") if n in results],
+                        "Fig. 13 analogue: tetrahedron orientation error (1 kHz)", "fig13_orientation_error_1kHz.png")
     names100 = [n for n in ("laser_1kHz", "laser_100Hz_zoh", "laser_100Hz_predictor",
                             "laser_100Hz_predictor_full_gain") if n in results]
     if "laser_100Hz_zoh" in results:
         fig, ax = plt.subplots(figsize=(8, 4))
         for n in names100:
             ax.semilogy(results[n].t, np.linalg.norm(err(results[n]), axis=1) + 1e-3, label=n)
-        ax.set_ylabel("|tip error| [um]")
-        ax.set_xlabel("t [s]")
-        ax.grid(True, which="both")
-        ax.legend(fontsize=8)
-        ax.set_title("Fig. 14 analogue: laser-based CTC at 100 Hz (hold, predictor)")
-        save(fig, "fig14_position_error_100Hz.png")
-        fig, ax = plt.subplots(figsize=(8, 3.5))
-        for n in names100:
-            ax.plot(results[n].t, np.degrees(results[n].angle_error), label=n)
-        ax.set_ylabel("orientation error [deg]")
-        ax.set_xlabel("t [s]")
-        ax.grid(True)
-        ax.legend(fontsize=8)
-        ax.set_title("Fig. 15 analogue: orientation error at 100 Hz")
-        save(fig, "fig15_orientation_error_100Hz.png")
+        finish(fig, ax, "|tip error| [um]", "Fig. 14 analogue: laser-based CTC at 100 Hz (hold, predictor)",
+               "fig14_position_error_100Hz.png", which="both")
+        orientation_fig(names100, "Fig. 15 analogue: orientation error at 100 Hz", "fig15_orientation_error_100Hz.png")
     ad = [n for n in ("ctc_joint_mass10", "adaptive_mass-30", "adaptive_mass+30") if n in results]
     if ad:
         fig, ax = plt.subplots(3, 1, figsize=(8, 8), sharex=True)
@@ -600,12 +594,8 @@ def write_figures(results: dict, idc: dict | None, out: Path) -> list[str]:
         fig, ax = plt.subplots(figsize=(8, 4))
         for (h, name), (tt, dev) in idc["_traces"].items():
             ax.semilogy(tt, np.max(np.abs(dev), axis=1) * 1e6 + 1e-4, label=f"{name}, plant step {h * 1e3:g} ms")
-        ax.set_ylabel("max stage deviation [um]")
-        ax.set_xlabel("t [s]")
-        ax.grid(True, which="both")
-        ax.legend(fontsize=8)
-        ax.set_title("Inverse dynamic model: feed-forward only, open loop")
-        save(fig, "fig_inverse_dynamics_check.png")
+        finish(fig, ax, "max stage deviation [um]", "Inverse dynamic model: feed-forward only, open loop",
+               "fig_inverse_dynamics_check.png", which="both")
     return files
 
 

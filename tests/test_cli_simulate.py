@@ -1,0 +1,34 @@
+"""``microcmm simulate --seeds``: the pooled check of the error model over repeated runs."""
+import json
+
+import pytest
+
+from diagrams.cli import main
+from diagrams.cli_simulate import _wilson
+
+
+def test_wilson_interval_closed_form():
+    # 95 of 100: centre (p + z^2/2n) / (1 + z^2/n), half width z sqrt(p q / n + z^2 / 4n^2) / (1 + z^2/n)
+    lo, hi = _wilson(95, 100)
+    assert lo == pytest.approx(0.8882, abs=2e-4) and hi == pytest.approx(0.9785, abs=2e-4)
+    lo, hi = _wilson(10, 10)
+    assert hi == pytest.approx(1.0) and lo == pytest.approx(0.7225, abs=2e-4)
+
+
+def test_seeds_pool_the_coverage_of_repeated_runs(tmp_path, capsys):
+    out = tmp_path / "s"
+    assert main(["simulate", "--seeds", "2", "--plant", "kinematic", "--set", "job.n_points=3",
+                 "--out", str(out)]) == 0
+    summary = json.loads((out / "seeds.json").read_text())
+    seeds = summary["seeds"]
+    assert [r["seed"] for r in seeds] == [1, 2] and all(r["ok"] and r["points"] == 3 for r in seeds)
+    assert (out / "seed_1" / "points.csv").exists() and (out / "seed_2" / "report.json").exists()
+    # each seed is its own run of the job: the same as simulating that seed alone
+    one = json.loads((out / "seed_2" / "report.json").read_text())
+    assert one["random_seed"] == 2
+    pooled = summary["pooled"]
+    assert pooled["points"] == 6
+    inside = sum(round(r["inside_95"] * r["points"]) for r in seeds)
+    assert pooled["inside_95"] == pytest.approx(inside / 6)
+    assert pooled["mean_d2"] == pytest.approx(sum(r["mean_d2"] * r["points"] for r in seeds) / 6)
+    assert "pooled:" in capsys.readouterr().out

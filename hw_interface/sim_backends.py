@@ -173,6 +173,14 @@ class SimulatedMachine:
         self._pctx.SetTime(t)
         self._pctx.SetDiscreteState(self.probe.EvalUniquePeriodicDiscreteUpdate(self._pctx))
 
+    def _probe_now(self, t: float) -> tuple[float, float, float]:
+        """(triggered, overtravel, signed distance) of the probe at the present pose (lock held,
+        model advanced to t): a read samples the switch; the updates only fold it into state."""
+        tip, R, _, _ = self._pose(t)
+        self._pose_port.FixValue(self._pctx, tip + R[0] + R[1] + R[2])
+        self._pctx.SetTime(t)
+        return tuple(float(p.Eval(self._pctx)[0]) for p in self._probe_out)
+
     def _advance(self, t: float) -> None:
         """Run every stage (and probe) update instant up to t, in time order (lock held)."""
         ts, tp = self._ts, self._tp
@@ -229,7 +237,7 @@ class SimulatedMachine:
             out = {"t": t, "tip": np.array(tip), "carriage": np.array(z), "legs": np.array(legs),
                    "R": np.array(R)}
             if self._probe_on:
-                trig, over, sd = (p.Eval(self._pctx)[0] for p in self._probe_out)
+                trig, over, sd = self._probe_now(t)
                 out.update(triggered=bool(trig > 0.5), overtravel=bool(over > 0.5), signed_distance=float(sd))
             return out
 
@@ -310,7 +318,7 @@ class SimProbeBackend:
                 sim._probe_on = True
                 sim._kp = int(math.floor(t / sim._tp))
             sim._advance(t)
-            return bool(sim._probe_out[0].Eval(sim._pctx)[0] > 0.5)
+            return sim._probe_now(t)[0] > 0.5
 
 
 # --------------------------------------------------------------------------------------

@@ -49,6 +49,7 @@ import os
 import shutil
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -278,8 +279,6 @@ def run_hardware_job(scenario, out_dir, *, urls: dict | None = None, resume: boo
     job continues with the next one, and the report fits all points on disk.
     Returns the job's ``JobResult`` (its report carries a ``hardware`` section).
     """
-    from pydrake.systems.analysis import Simulator
-
     from diagrams import job as J
 
     jobspec = scenario.job.validate()
@@ -311,15 +310,20 @@ def run_hardware_job(scenario, out_dir, *, urls: dict | None = None, resume: boo
         for p in (points_path, pos_path):
             p.with_suffix(".csv.resume").unlink(missing_ok=True)
     n_targets = len(parts.geometry.targets)
-    sim = Simulator(parts.diagram)
-    sim.set_target_realtime_rate(realtime_rate)
-    ctx = sim.get_mutable_context()
-    cctx = parts.controller.GetMyContextFromRoot(ctx)
-    status = None
+    run = J.JobRun(parts, realtime_rate=realtime_rate)
+    ctx, cctx = run.ctx, run.cctx
     cause = None
+    t_fault = None
     interrupted = False
-    wall0 = time.perf_counter()
-    t_limit = 0.0
+
+    def check(t, status):  # after each chunk: a latched hardware fault names the cause
+        nonlocal cause, t_fault
+        if cause is None:
+            cause = hw.first_fault(ctx)
+            if cause is not None:
+                t_fault = t
+        return t_fault is not None and t - t_fault > 0.5  # a fault the controller did not turn into FAULT: end
+
     try:
         try:
             hw.open(open_timeout)
@@ -335,35 +339,16 @@ def run_hardware_job(scenario, out_dir, *, urls: dict | None = None, resume: boo
             s0.point = k0
             s0.z_cmd = z_now.copy()
             cctx.get_mutable_abstract_state(0).set_value(s0)
-        geom_left = type("G", (), {"targets": parts.geometry.targets[k0:]})()
-        estimate = getattr(J, "_estimate_duration", None)
         t_limit = (jobspec.max_sim_time if jobspec.max_sim_time > 0 else
-                   estimate(jobspec, geom_left) if estimate is not None else 30.0 + 120.0 * len(geom_left.targets))
-        sim.Initialize()
-        wall0 = time.perf_counter()
-        t_fault = None
-        t = 0.0
-        while t < t_limit:
-            t = min(t + chunk, t_limit)
-            sim.AdvanceTo(t)
-            status = parts.controller.GetOutputPort("status").Eval(cctx)
-            if progress is not None:
-                progress(t, status)
-            if cause is None:
-                cause = hw.first_fault(ctx)
-                if cause is not None:
-                    t_fault = t
-            if status.done or status.failed:
-                break
-            if t_fault is not None and t - t_fault > 0.5:
-                break  # a hardware fault the controller did not turn into FAULT: end anyway
-        sim.AdvanceTo(ctx.get_time() + 0.3)  # the stages come to rest
+                   J._estimate_duration(jobspec, replace(parts.geometry, targets=parts.geometry.targets[k0:])))
+        run.run(t_limit, chunk, progress=progress, check=check)
     except _NotStarted:
         pass
     except KeyboardInterrupt:
         interrupted = True
     finally:
-        wall = time.perf_counter() - wall0
+        wall = run.elapsed()
+        status = run.status
         ok = bool(status is not None and status.done)
         if not ok:
             hw.stop_all()
@@ -382,12 +367,12 @@ def run_hardware_job(scenario, out_dir, *, urls: dict | None = None, resume: boo
             except Exception:
                 cause = None
         hw.close()
-    res = _job_result(scenario, parts, ctx, cctx, status, wall, out, k0, cause, interrupted, final)
-    res.report["hardware"] = {
+    pts = _points_on_disk(out, jobspec)
+    section = {
         "urls": hw.urls,
         "emulated_truth": hw.truth is not None,
         "resumed_from_point": k0 + 1 if k0 else None,
-        "points_on_disk": res.n_points,
+        "points_on_disk": len(pts.measured),
         "cause": str(cause) if cause is not None else "",
         "cause_detected_monotonic_s": cause.wall_time if cause is not None else None,
         "all_faults": [str(f) for f in _safe_faults(hw, ctx)],
@@ -397,15 +382,19 @@ def run_hardware_job(scenario, out_dir, *, urls: dict | None = None, resume: boo
                      **hw.lasers.timing.summary()},
         "warnings": hw.warnings(),
     }
-    if write_outputs:
-        J.write_reports(res, out)
-        _append_hardware_text(res, out)
-        try:
-            J.plot_job(res, out / "sphere.png")
-        except Exception as exc:  # a plot must never lose the measurement
-            res.report["plot_error"] = str(exc)
-        (out / "report.json").write_text(json.dumps(res.report, indent=2, default=_json_default))
-    return res
+    mode = status.mode if status is not None else "INIT"
+    fault = status.fault if status is not None else ""
+    if interrupted:
+        fault = (fault + "; " if fault else "") + "interrupted by the user (Ctrl-C): Stop sent to the stages"
+    elif status is None:
+        fault = fault or "the job did not start"
+    if cause is not None:
+        fault = (fault + "; " if fault else "hardware fault; ") + f"cause: {cause}"
+    stopped = bool(final) and all(v["idle"] for v in final.values() if v["answering"])
+    return J.finish_job(scenario, parts, ctx, pts, ok=bool(ok and cause is None), mode=mode, fault=fault,
+                        motors_stopped=stopped, wall=wall, out=out, write_outputs=write_outputs,
+                        sections={"hardware": section}, text_lines=_hardware_text(section),
+                        json_default=_json_default)
 
 
 class _NotStarted(Exception):
@@ -469,12 +458,10 @@ def _with_urls(scenario, urls):
     return sc
 
 
-def _job_result(scenario, parts, ctx, cctx, status, wall, out: Path, k0, cause, interrupted, final):
-    """JobResult of everything on disk (the points of earlier runs included)."""
-    from analysis import features as F
+def _points_on_disk(out: Path, jobspec):
+    """The points in ``out``'s points.csv and positioning.csv (those of earlier runs included)."""
     from diagrams import job as J
 
-    jobspec = scenario.job
     rows = read_points_csv(out / "points.csv")
     measured = np.array([_vec(r, ("x_mm", "y_mm", "z_mm"), 1e-3) for r in rows]).reshape(-1, 3)
     true = np.array([_vec(r, ("true_x_mm", "true_y_mm", "true_z_mm"), 1e-3) for r in rows]).reshape(-1, 3)
@@ -482,53 +469,20 @@ def _job_result(scenario, parts, ctx, cctx, status, wall, out: Path, k0, cause, 
     for n, r in enumerate(rows):
         v = _vec(r, ("cov_xx_um2", "cov_xy_um2", "cov_xz_um2", "cov_yy_um2", "cov_yz_um2", "cov_zz_um2"), 1e-12)
         cov[n] = [[v[0], v[1], v[2]], [v[1], v[3], v[4]], [v[2], v[4], v[5]]]
+    # Time per point: transit start to reading plus the retract (runs differ in their time origin).
     t_start = np.array([float(r["t_start_s"] or "nan") for r in rows])
     t_pt = np.array([float(r["t_s"] or "nan") for r in rows])
     point_times = t_pt - t_start + jobspec.retract_distance / jobspec.retract_speed if rows else np.zeros(0)
-    mode = status.mode if status is not None else "INIT"
-    fault = status.fault if status is not None else ""
-    if interrupted:
-        fault = (fault + "; " if fault else "") + "interrupted by the user (Ctrl-C): Stop sent to the stages"
-    elif status is None:
-        fault = fault or "the job did not start"
-    if cause is not None:
-        fault = (fault + "; " if fault else "hardware fault; ") + f"cause: {cause}"
-    ok = bool(status is not None and status.done and cause is None)
-    stopped = bool(final) and all(v["idle"] for v in final.values() if v["answering"])
-    sim_time = ctx.get_time()
-    res = J.JobResult(ok=ok, mode=mode, fault=fault, n_targets=len(parts.geometry.targets), n_points=len(rows),
-                      controller=jobspec.controller, estimator=J.resolve_estimator(jobspec), plant="hardware",
-                      sim_time=sim_time, wall_time=wall, rtf=sim_time / wall if wall > 0 else math.inf,
-                      motors_stopped=stopped, measured=measured, true=true, cov=cov, point_times=point_times,
-                      true_radius=parts.geometry.true_radius, true_centre=parts.geometry.true_centre, out_dir=out)
-    rb = parts.geometry.ball_radius
-    if len(rows) >= 5:
-        res.fit = F.compensate_probe_radius(F.fit_sphere(measured), rb)
-        if np.all(np.isfinite(true)):
-            res.fit_true = F.compensate_probe_radius(F.fit_sphere(true), rb)
-    if len(rows) and np.all(np.isfinite(true)) and np.all(np.isfinite(cov)):
-        e = measured - true
-        m2 = np.array([ei @ np.linalg.solve(ci, ei) if np.linalg.cond(ci) < 1e20 else np.nan
-                       for ei, ci in zip(e, cov)])
-        res.mahalanobis2 = m2
-        if np.all(np.isfinite(m2)):
-            res.coverage95 = float(np.mean(m2 <= J.CHI2_3_95))
+    pts = J.JobPoints(measured=measured, true=true, cov=cov, point_times=point_times)
     pos_rows = read_points_csv(out / "positioning.csv")
     if pos_rows:
-        res.positioning_error = np.array([float(r["error_um"]) * 1e-6 if r.get("error_um") else np.nan
+        pts.positioning_error = np.array([float(r["error_um"]) * 1e-6 if r.get("error_um") else np.nan
                                           for r in pos_rows])
-    points = list(parts.controller._st(cctx).points)
-    try:
-        res.report = J.make_report(scenario, res, parts, points)
-    except TypeError:  # an older make_report(scenario, res, parts)
-        parts.controller._st_points = points
-        res.report = J.make_report(scenario, res, parts)
-    res.report["plant"] = "hardware"
-    return res
+    return pts
 
 
-def _append_hardware_text(res, out: Path) -> None:
-    h = res.report.get("hardware", {})
+def _hardware_text(h: dict) -> list[str]:
+    """report.txt lines of the report's ``hardware`` section."""
     rt = h.get("realtime", {})
     lines = ["hardware: " + ", ".join(f"{k} {v}" for k, v in h.get("urls", {}).items())]
     if h.get("resumed_from_point"):
@@ -544,8 +498,7 @@ def _append_hardware_text(res, out: Path) -> None:
         lines.append(f"real time: achieved rate {rt.get('achieved_rate', float('nan')):.4f} "
                      f"(target {rt.get('target_rate')}), worst lateness of the 750 Hz events "
                      f"{rt.get('worst_lateness_s', float('nan')) * 1e3:.2f} ms over {rt.get('events')} events")
-    with (out / "report.txt").open("a") as f:
-        f.write("\n".join(lines) + "\n")
+    return lines
 
 
 # --------------------------------------------------------------------------

@@ -321,6 +321,82 @@ def _estimate_duration(job: JobSpec, geom: SphereJobGeometry) -> float:
     return 30.0 + len(geom.targets) * per
 
 
+class JobRun:
+    """A job diagram's Simulator and its chunked loop (``run_job``; ``run_hardware_job`` at real-time rate).
+
+    ``status`` is the controller's status after the last chunk (None before the
+    first), kept when the loop ends by an exception (Ctrl-C on the machine);
+    ``elapsed()`` is the wall time since ``run`` initialized the Simulator (before
+    that: since construction).
+    """
+
+    def __init__(self, parts: JobParts, realtime_rate: float | None = None):
+        self.parts = parts
+        self.sim = Simulator(parts.diagram)
+        if realtime_rate is not None:
+            self.sim.set_target_realtime_rate(realtime_rate)
+        self.ctx = self.sim.get_mutable_context()
+        self.cctx = parts.controller.GetMyContextFromRoot(self.ctx)
+        self.status = None
+        self._wall0 = time.perf_counter()
+
+    def elapsed(self) -> float:
+        return time.perf_counter() - self._wall0
+
+    def run(self, t_limit: float, chunk: float, progress=None, check=None):
+        """Initialize, advance in ``chunk`` s steps until DONE or FAULT or the time limit, settle.
+
+        After each chunk: ``progress(t, status)``, then ``check(t, status)``; a true
+        ``check`` ends the loop too. Then 0.3 s more, for the stages to come to rest
+        (a fault stops them: the result shows that they did). Returns the last status.
+        """
+        status_port = self.parts.controller.GetOutputPort("status")
+        self.sim.Initialize()
+        self._wall0 = time.perf_counter()
+        t = 0.0
+        while t < t_limit:
+            t = min(t + chunk, t_limit)
+            self.sim.AdvanceTo(t)
+            self.status = status = status_port.Eval(self.cctx)
+            if progress is not None:
+                progress(t, status)
+            stop = check is not None and check(t, status)
+            if status.done or status.failed or stop:
+                break
+        self.sim.AdvanceTo(self.ctx.get_time() + 0.3)
+        return self.status
+
+
+@dataclass
+class JobPoints:
+    """The measured points a JobResult is made of: from the run (``run_points``) or from the CSVs on disk."""
+    measured: np.ndarray  # (N, 3) [m]
+    true: np.ndarray  # (N, 3) [m], NaN where there is no truth
+    cov: np.ndarray  # (N, 3, 3) [m^2]
+    point_times: np.ndarray  # (N,) [s]
+    positioning_error: np.ndarray = field(default_factory=lambda: np.zeros(0))  # |true - target| [m]
+
+
+def run_points(parts: JobParts, cctx, job: JobSpec) -> JobPoints:
+    """The points the controller recorded in this run, with the logger's true tips and positioning errors."""
+    points: list[MeasuredPoint] = list(parts.controller._st(cctx).points)
+    if parts.logger is not None and parts.logger.true_tips:
+        true = np.array(parts.logger.true_tips[:len(points)])
+    else:
+        true = np.full((len(points), 3), np.nan)
+    # Time per point: from the start of its transit to the start of the next one (the
+    # last: to its reading plus the retract).
+    starts = np.array([p.t_start for p in points])
+    point_times = np.diff(np.r_[starts, points[-1].t + job.retract_distance / job.retract_speed]) \
+        if points else np.zeros(0)
+    res = JobPoints(measured=np.array([p.tip for p in points]).reshape(-1, 3), true=true,
+                    cov=np.array([p.cov for p in points]).reshape(-1, 3, 3), point_times=point_times)
+    if parts.logger is not None and parts.logger.positioning_rows:
+        res.positioning_error = np.array([float(r[11]) * 1e-6 if r[11] else np.nan
+                                          for r in parts.logger.positioning_rows])
+    return res
+
+
 def run_job(scenario: Scenario, out_dir=None, plant: str | None = None, meshcat: bool = False,
             interpose=None, progress=None, write_outputs: bool = True) -> JobResult:
     """Build and run the job; write the outputs into ``out_dir`` (if given)."""
@@ -329,58 +405,47 @@ def run_job(scenario: Scenario, out_dir=None, plant: str | None = None, meshcat:
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
     parts = build_job_diagram(scenario, out, plant=plant, interpose=interpose, replay_log=meshcat)
-    plant_kind = parts.station.plant_kind
-    sim = Simulator(parts.diagram)
-    ctx = sim.get_mutable_context()
-    cctx = parts.controller.GetMyContextFromRoot(ctx)
+    run = JobRun(parts)
     t_limit = job.max_sim_time if job.max_sim_time > 0 else _estimate_duration(job, parts.geometry)
-    sim.Initialize()
-    wall0 = time.perf_counter()
-    t = 0.0
-    chunk = 0.5
-    status = parts.controller.GetOutputPort("status").Eval(cctx)
-    while t < t_limit:
-        t = min(t + chunk, t_limit)
-        sim.AdvanceTo(t)
-        status = parts.controller.GetOutputPort("status").Eval(cctx)
-        if progress is not None:
-            progress(t, status)
-        if status.done or status.failed:
-            break
-    # Let the stages come to rest after the end (a fault stops them: show that they did).
-    sim.AdvanceTo(ctx.get_time() + 0.3)
-    wall = time.perf_counter() - wall0
+    status = run.run(t_limit, chunk=0.5, progress=progress)
+    wall = run.elapsed()
     if parts.logger is not None:
-        parts.diagram.ForcedPublish(ctx)
-    sctx = parts.station.GetMyContextFromRoot(ctx)
-    mstat = parts.station.GetOutputPort("motors.status").Eval(sctx)
-    stop = parts.controller.GetOutputPort("motors.stop").Eval(cctx)[0]
-    state = parts.controller._st(cctx)
-    points: list[MeasuredPoint] = list(state.points)
-    if parts.logger is not None and parts.logger.true_tips:
-        true = np.array(parts.logger.true_tips[:len(points)])
-    else:
-        true = np.full((len(points), 3), np.nan)
-    measured = np.array([p.tip for p in points]).reshape(-1, 3)
-    cov = np.array([p.cov for p in points]).reshape(-1, 3, 3)
-    # Time per point: from the start of its transit to the start of the next one (the
-    # last: to its reading plus the retract).
-    starts = np.array([p.t_start for p in points])
-    point_times = np.diff(np.r_[starts, points[-1].t + job.retract_distance / job.retract_speed]) \
-        if points else np.zeros(0)
+        parts.diagram.ForcedPublish(run.ctx)
+    mstat = parts.station.GetOutputPort("motors.status").Eval(parts.station.GetMyContextFromRoot(run.ctx))
+    stop = parts.controller.GetOutputPort("motors.stop").Eval(run.cctx)[0]
+    return finish_job(scenario, parts, run.ctx, run_points(parts, run.cctx, job), ok=bool(status.done),
+                      mode=status.mode, fault=status.fault,
+                      motors_stopped=bool(np.all(mstat == 0) and (stop > 0.5 or status.done)), wall=wall,
+                      out=out, write_outputs=write_outputs, meshcat=meshcat)
+
+
+def finish_job(scenario: Scenario, parts: JobParts, ctx, pts: JobPoints, *, ok: bool, mode: str, fault: str,
+               motors_stopped: bool, wall: float, out: Path | None = None, write_outputs: bool = True,
+               meshcat: bool = False, sections: dict | None = None, text_lines=(),
+               json_default=float) -> JobResult:
+    """The JobResult of a finished job (sphere fit, coverage, report) and its outputs in ``out``.
+
+    ``ctx`` is the job diagram's root context at the end; ``pts`` the points to
+    fit. ``sections`` are added to the report (``run_hardware_job``: ``hardware``),
+    ``text_lines`` to report.txt; ``json_default`` serialises what JSON cannot.
+    With ``out`` and ``write_outputs``: sphere.png, report.json, report.txt and
+    (``meshcat``) replay.html.
+    """
+    job = scenario.job
+    g = parts.geometry
     sim_time = ctx.get_time()
-    res = JobResult(ok=bool(status.done), mode=status.mode, fault=status.fault, n_targets=len(parts.geometry.targets),
-                    n_points=len(points), controller=job.controller, estimator=resolve_estimator(job),
-                    plant=plant_kind, sim_time=sim_time, wall_time=wall, rtf=sim_time / wall if wall > 0 else math.inf,
-                    motors_stopped=bool(np.all(mstat == 0) and (stop > 0.5 or status.done)),
-                    measured=measured, true=true, cov=cov, point_times=point_times,
-                    true_radius=parts.geometry.true_radius, true_centre=parts.geometry.true_centre, out_dir=out)
-    rb = parts.geometry.ball_radius
-    if len(points) >= 5:
-        res.fit = F.compensate_probe_radius(F.fit_sphere(measured), rb)
+    measured, true, cov = pts.measured, pts.true, pts.cov
+    res = JobResult(ok=ok, mode=mode, fault=fault, n_targets=len(g.targets), n_points=len(measured),
+                    controller=job.controller, estimator=resolve_estimator(job), plant=parts.station.plant_kind,
+                    sim_time=sim_time, wall_time=wall, rtf=sim_time / wall if wall > 0 else math.inf,
+                    motors_stopped=motors_stopped, measured=measured, true=true, cov=cov,
+                    point_times=pts.point_times, true_radius=g.true_radius, true_centre=g.true_centre,
+                    out_dir=out, positioning_error=pts.positioning_error)
+    if len(measured) >= 5:
+        res.fit = F.compensate_probe_radius(F.fit_sphere(measured), g.ball_radius)
         if np.all(np.isfinite(true)):
-            res.fit_true = F.compensate_probe_radius(F.fit_sphere(true), rb)
-    predicted = len(points) and np.all(np.isfinite(cov)) and \
+            res.fit_true = F.compensate_probe_radius(F.fit_sphere(true), g.ball_radius)
+    predicted = len(measured) and np.all(np.isfinite(cov)) and \
         float(np.min(np.trace(cov, axis1=1, axis2=2))) > (1e-9) ** 2  # an error model to compare with
     if predicted and np.all(np.isfinite(true)):
         e = measured - true
@@ -390,16 +455,15 @@ def run_job(scenario: Scenario, out_dir=None, plant: str | None = None, meshcat:
         res.mahalanobis2 = m2
         if np.all(np.isfinite(m2)):
             res.coverage95 = float(np.mean(m2 <= CHI2_3_95))
-    if parts.logger is not None and parts.logger.positioning_rows:
-        res.positioning_error = np.array([float(r[11]) * 1e-6 if r[11] else np.nan
-                                          for r in parts.logger.positioning_rows])
+    points = list(parts.controller._st(parts.controller.GetMyContextFromRoot(ctx)).points)
     res.report = make_report(scenario, res, parts, points)
+    res.report.update(sections or {})
     if out is not None and write_outputs:
         try:
             plot_job(res, out / "sphere.png")
         except Exception as exc:  # a plot must never lose the measurement
             res.report["plot_error"] = str(exc)
-        write_reports(res, out)
+        write_reports(res, out, text_lines=text_lines, json_default=json_default)
         if meshcat and parts.tip_log is not None:
             tl = parts.tip_log.FindLog(ctx)
             cl = parts.carriage_log.FindLog(ctx)
@@ -462,8 +526,9 @@ def make_report(scenario: Scenario, res: JobResult, parts: JobParts, points) -> 
     return rep
 
 
-def write_reports(res: JobResult, out: Path):
-    (out / "report.json").write_text(json.dumps(res.report, indent=2, default=float))
+def write_reports(res: JobResult, out: Path, text_lines=(), json_default=float):
+    """report.json (``json_default``: what JSON cannot serialise) and report.txt (plus ``text_lines``)."""
+    (out / "report.json").write_text(json.dumps(res.report, indent=2, default=json_default))
     r = res.report
     lines = [f"micro-CMM sphere job: {r['result'].upper()}",
              f"machine {r['machine']} ({'ideal components' if r['ideal_components'] else 'component errors on'}), "
@@ -495,7 +560,7 @@ def write_reports(res: JobResult, out: Path):
     tpp = f"{tm['time_per_point_s']:.2f} s" if tm["time_per_point_s"] is not None else "-"
     lines.append(f"time: simulated {tm['sim_time_s']:.2f} s, wall {tm['wall_time_s']:.2f} s, "
                  f"real-time factor {tm['real_time_factor']:.2f}, time per point {tpp}")
-    (out / "report.txt").write_text("\n".join(lines) + "\n")
+    (out / "report.txt").write_text("\n".join([*lines, *text_lines]) + "\n")
 
 
 def plot_job(res: JobResult, path: Path):

@@ -19,7 +19,9 @@ point, t_s, x_mm, y_mm, z_mm, true_x_mm, true_y_mm, true_z_mm, err_x_um, err_y_u
 err_z_um, sigma_x_um, sigma_y_um, sigma_z_um, cov_xx_um2, cov_xy_um2, cov_xz_um2,
 cov_yy_um2, cov_yz_um2, cov_zz_um2, nominal_x_mm, nominal_y_mm, nominal_z_mm,
 dir_x, dir_y, dir_z, za_mm, zb_mm, zc_mm, ra_mm, rb_mm, rc_mm, n_samples,
-chain_x_mm, chain_y_mm, chain_z_mm, t_start_s, moves, touches, estimator
+chain_x_mm, chain_y_mm, chain_z_mm, t_start_s, moves, touches, estimator,
+carriage_a_mm, carriage_b_mm, carriage_c_mm (the pivot heights the estimate used:
+za..zc backlash-compensated by the estimator; equal to them without compensation)
 """
 from __future__ import annotations
 
@@ -38,7 +40,8 @@ POINT_COLUMNS = [
     "err_z_um", "sigma_x_um", "sigma_y_um", "sigma_z_um", "cov_xx_um2", "cov_xy_um2", "cov_xz_um2",
     "cov_yy_um2", "cov_yz_um2", "cov_zz_um2", "nominal_x_mm", "nominal_y_mm", "nominal_z_mm", "dir_x",
     "dir_y", "dir_z", "za_mm", "zb_mm", "zc_mm", "ra_mm", "rb_mm", "rc_mm", "n_samples", "chain_x_mm",
-    "chain_y_mm", "chain_z_mm", "t_start_s", "moves", "touches", "estimator",
+    "chain_y_mm", "chain_z_mm", "t_start_s", "moves", "touches", "estimator", "carriage_a_mm", "carriage_b_mm",
+    "carriage_c_mm",
 ]
 POSITIONING_COLUMNS = [
     "point", "t_s", "target_x_mm", "target_y_mm", "target_z_mm", "believed_x_mm", "believed_y_mm",
@@ -65,6 +68,7 @@ def point_row(p, true_tip=None) -> list[str]:
     row += [_f(v, 1e3) for v in p.nominal] + [_f(v) for v in p.direction]
     row += [_f(v, 1e3) for v in p.z_reported] + [_f(v, 1e3) for v in p.laser] + [str(p.n_samples)]
     row += [_f(v, 1e3) for v in p.tip_chain] + [_f(p.t_start), str(p.moves), str(p.touches), p.estimator]
+    row += [_f(v, 1e3) for v in p.z_carriage]
     return row
 
 

@@ -171,6 +171,8 @@ class MeasuredPoint:
     touches: int  # 1 single touch, 2 double touch
     moves: int  # stage moves commanded for this point (sum over stages)
     estimator: str
+    # the pivot heights the estimate used: the readings backlash-compensated (= z_reported without) [m]
+    z_carriage: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
 
     def __deepcopy__(self, memo):
         return self
@@ -902,7 +904,8 @@ class SequentialController(LeafSystem):
             tip_chain = tc[0]
         rec = MeasuredPoint(index=s.point, t=t, tip=est.tip.copy(), cov=np.asarray(est.cov).copy(),
                             nominal=np.asarray(tp.contact, float).copy(), direction=np.asarray(tp.direction).copy(),
-                            z_reported=est.z.copy(), laser=est.laser.copy(), n_samples=est.n, tip_chain=tip_chain,
+                            z_reported=est.z.copy(), z_carriage=est.z_carriage.copy(), laser=est.laser.copy(),
+                            n_samples=est.n, tip_chain=tip_chain,
                             t_start=s.t_point, touches=2 if s.touch == 1 else 1,
                             moves=s.moves_point, estimator=est.method)
         s.points = s.points.append(rec)

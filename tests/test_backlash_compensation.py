@@ -168,3 +168,20 @@ def test_job_radius_error_with_and_without_compensation(tmp_path):
     assert rms[1] > 20e-6 and rms[0] < 0.05 * rms[1], msg
     # the compensated estimate stays inside its (smaller) predicted covariance
     assert np.all(np.isfinite(on.mahalanobis2)) and on.coverage95 == 1.0, msg
+
+
+def test_points_csv_logs_the_compensated_pivot_heights(tmp_path):
+    """points.csv: carriage_a..c_mm are the heights the estimate used: the readings za..zc
+    moved by at most b/2 with compensation, equal to them without."""
+    from diagrams.csv_io import read_columns
+    from diagrams.job import run_job
+
+    b = MACHINE.stage.backlash
+    cols = ["za_mm", "zb_mm", "zc_mm", "carriage_a_mm", "carriage_b_mm", "carriage_c_mm"]
+    for name, extra, lo, hi in (("on", (), 0.4 * b, 0.5 * b + 1e-9), ("off", ("job.backlash_compensation=false",),
+                                                                      0.0, 1e-12)):
+        sc = load_scenario(overrides=["plant=kinematic", "job.n_points=3", *ISOLATE, *extra])
+        assert run_job(sc, out_dir=tmp_path / name).ok
+        t = read_columns(tmp_path / name / "points.csv", cols) * 1e-3
+        shift = np.abs(t[:, 3:] - t[:, :3])
+        assert lo <= shift.max() <= hi, (name, shift * 1e6)

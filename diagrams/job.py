@@ -544,7 +544,7 @@ def write_reports(res: JobResult, out: Path, text_lines=(), json_default=float):
                   f"  radius      {f['radius_mm']:.6f} mm  (true {r['sphere_true']['radius_mm']:.6f} mm, "
                   f"error {f['radius_error_um']:+.4f} um)",
                   f"              fit sigma {f['sigma_radius_mm'] * 1e3:.4f} um from the residuals only "
-                  "(systematic errors such as backlash are not in it)",
+                  "(systematic errors such as the stages' scale error are not in it)",
                   f"  form error  {f['form_error_um']:.4f} um  (rms residual {f['rms_residual_um']:.4f} um)",
                   "  centre      (" + ", ".join(f"{v:.6f}" for v in f["centre_mm"]) + ") mm, error ("
                   + ", ".join(f"{v:+.3f}" for v in f["centre_error_um"]) + ") um"]

@@ -10,9 +10,11 @@ in   stop (1)                  > 0.5: decelerate all stages and hold; commands a
                                change starts a move. Optional.
 in   speed (3, m/s)            per-stage speed limit for the moves that start after it
                                changes (Zaber Set Target Speed, command 42); 0 = the
-                               configured speed. Outside [0, the stage maximum] the
-                               value is rejected (Zaber error 42, kept in the internal
-                               state) and the speed in effect stays. Optional.
+                               configured speed. Outside [0, the stage maximum] it is
+                               rejected (Zaber error 42, kept in the internal state),
+                               and so is every move of that stage until a valid speed
+                               arrives: a move never runs at a speed not asked for
+                               (the hardware adapter does the same). Optional.
 in   load (3, N)               axial thrust each carriage must deliver (the plant's
                                net actuation). Optional: unconnected = the static
                                load estimate (all the weight at rest) plus the carriage's inertia.
@@ -89,6 +91,7 @@ STATUS_IDLE, STATUS_HOMING, STATUS_MOVING, STATUS_STALLED = 0.0, 1.0, 20.0, 13.0
 CMD_HOME, CMD_MOVE_ABS, CMD_MOVE_REL, CMD_STOP = 1, 20, 21, 23
 ERR_ABS_RANGE, ERR_REL_RANGE, ERR_SPEED = 20, 21, 42
 NEVER = 1e300
+BAD_SPEED = -1.0  # SPEED field: the last speed input was out of range
 
 
 class ZaberStages(LeafSystem):
@@ -239,7 +242,8 @@ class ZaberStages(LeafSystem):
 
     def _set_plan(self, x, i, t, p, v, target, emove):
         o = i * K
-        durs, accs = sm.plan_move(p, v, target, x[o + SPEED] or self.speed, self.accel)
+        sp = x[o + SPEED]
+        durs, accs = sm.plan_move(p, v, target, sp if sp > 0.0 else self.speed, self.accel)
         x[o + T0], x[o + P0], x[o + V0] = t, p, v
         for k in range(4):
             x[o + D0 + k] = durs[k]
@@ -288,6 +292,9 @@ class ZaberStages(LeafSystem):
         self._set_plan(x, i, t, p, v, self._zmin, -off0)
 
     def _target_ok(self, x, o, z, code):
+        if x[o + SPEED] == BAD_SPEED:
+            x[o + LASTERR] = float(ERR_SPEED)
+            return False
         if self._zmin - 1e-12 <= z <= self._zmax + 1e-12:
             return True
         x[o + LASTERR] = float(code)
@@ -341,6 +348,7 @@ class ZaberStages(LeafSystem):
                     if 0.0 <= speed[i] <= self._vmax_stage * (1 + 1e-12):
                         x[o + SPEED] = speed[i]
                     else:
+                        x[o + SPEED] = BAD_SPEED  # moves are refused until a valid speed
                         x[o + LASTERR] = float(ERR_SPEED)
         if stop != latched or new_cmd or new_zab:
             dirty = True

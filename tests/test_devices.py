@@ -172,7 +172,16 @@ def test_speed_port_sets_the_speed_of_the_next_moves():
     rig.sys.GetInputPort("speed").FixValue(rig.ctx, [-1e-3, 2 * MACHINE.stage.max_speed, 0.0])
     rig.advance(rig.ctx.get_time() + 0.05)
     np.testing.assert_array_equal(rig.sys.internal(rig.ctx, LASTERR)[:2], [42, 42])
-    np.testing.assert_array_equal(rig.sys.internal(rig.ctx, SPEED), [1e-3, 0.0, 0.0])  # unchanged
+    # ... and so is every move of those stages until a valid speed arrives (as the hardware adapter)
+    z = rig.true()
+    rig.command([z[0] - 1e-3, z[1] - 1e-3, z[2] + 1e-3])
+    rig.advance(rig.ctx.get_time() + 0.2)
+    assert rig.status()[0] == 0 and rig.status()[1] == 0 and rig.status()[2] == 20
+    np.testing.assert_allclose(rig.true()[:2], z[:2], atol=1e-12)
+    rig.sys.GetInputPort("speed").FixValue(rig.ctx, [0.0, 0.0, 0.0])
+    rig.command([z[0] - 2e-3, z[1] - 2e-3, z[2] + 1e-3])
+    rig.advance(rig.ctx.get_time() + 0.05)
+    assert np.all(rig.status() == 20)
 
 
 def test_travel_limits_reject_target():

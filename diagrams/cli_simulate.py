@@ -8,6 +8,13 @@ positioning.csv, report.txt, report.json and sphere.png into --out; with
 measured, 1 when the job ended in its fault state (the reason is printed and
 in the report), 2 for invalid input.
 
+``--qualify`` is the probe qualification (ISO 10360-5 practice): the job
+measures the scenario's sphere as a reference of known (true) radius R and
+reports the effective ball radius r_eff = (radius of the fitted ball centres)
+- R, the nominal radius less the mean pre-travel; it is written to
+--out/qualification.json, and measuring with ``--set
+job.effective_ball_radius=<r_eff>`` compensates it.
+
 ``--seeds N`` repeats the job with N consecutive random seeds (every device's
 error draws change) into --out/seed_<k>/ and reports the pooled check of the
 error model: the fraction of points whose error against the true tip lies in
@@ -42,6 +49,9 @@ def register(sub) -> None:
     p.add_argument("--seeds", type=int, default=0, metavar="N",
                    help="repeat the job with N consecutive random seeds and report the pooled 95 %% coverage "
                    "of the predicted error ellipsoids (into --out/seed_<k>/, summary --out/seeds.json)")
+    p.add_argument("--qualify", action="store_true",
+                   help="probe qualification: measure the scenario's sphere as a reference of known radius and "
+                   "report the effective stylus ball radius (--out/qualification.json)")
     p.set_defaults(func=run)
 
 
@@ -58,6 +68,8 @@ def run(args) -> int:
         overrides.append(f"job.controller={args.controller}")
     scenario = load_scenario(args.scenario, overrides=overrides)
     scenario.job.validate()
+    if args.seeds and args.qualify:
+        raise ValueError("--seeds and --qualify: run one at a time")
     if args.seeds:
         if args.seeds < 1:
             raise ValueError(f"--seeds {args.seeds}: give at least 1")
@@ -79,8 +91,26 @@ def run(args) -> int:
               file=sys.stderr)
     res = run_job(scenario, out_dir=args.out, meshcat=args.meshcat or scenario.meshcat, progress=progress)
     print((res.out_dir / "report.txt").read_text(), end="")
+    if args.qualify and res.ok:
+        _write_qualification(res, scenario)
     print(f"results in {res.out_dir} (total {time.perf_counter() - t0:.1f} s)")
     return 0 if res.ok else 1
+
+
+def _write_qualification(res, scenario) -> None:
+    import json
+
+    from analysis.machine import load_machine
+    from diagrams.job import qualified_ball_radius
+
+    r_eff = qualified_ball_radius(res)
+    nominal = load_machine(scenario.machine).probe.stylus_ball_radius
+    q = dict(effective_ball_radius_m=r_eff, nominal_ball_radius_m=nominal, shift_um=(r_eff - nominal) * 1e6,
+             reference_radius_m=res.true_radius, points=res.n_points, form_error_um=res.fit.form_error * 1e6,
+             random_seed=scenario.random_seed, use=f"--set job.effective_ball_radius={r_eff:.9g}")
+    (res.out_dir / "qualification.json").write_text(json.dumps(q, indent=2))
+    print(f"probe qualification: effective ball radius {r_eff * 1e3:.6f} mm (nominal {nominal * 1e3:.6f} mm, "
+          f"{q['shift_um']:+.3f} um: the mean pre-travel along the normals); measure with {q['use']}")
 
 
 def _wilson(k: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:

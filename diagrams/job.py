@@ -198,6 +198,24 @@ class JobParts:
     carriage_log: object = None
 
 
+def effective_ball_radius(job: JobSpec, geometry: SphereJobGeometry) -> float:
+    """The ball radius the sphere fit compensates [m]: the qualified one, else the nominal."""
+    return job.effective_ball_radius if job.effective_ball_radius > 0 else geometry.ball_radius
+
+
+def qualified_ball_radius(result: JobResult) -> float:
+    """Probe qualification on a sphere of known radius: the effective ball radius [m].
+
+    The fit of the measured ball centres has radius R + r_eff (outside touches),
+    so r_eff = (fitted radius + the compensation applied) - R, with R the
+    sphere's certified (true) radius: the nominal radius less the mean pre-travel
+    (and whatever else shifts every touch along its normal).
+    """
+    if result.fit is None:
+        raise ValueError("probe qualification needs a sphere fit (at least 5 points measured)")
+    return float(result.fit.radius + result.fit.probe_radius_compensation - result.true_radius)
+
+
 def resolve_estimator(job: JobSpec) -> str:
     return "fused" if job.estimator in ("", "default") else job.estimator
 
@@ -442,7 +460,9 @@ def finish_job(scenario: Scenario, parts: JobParts, ctx, pts: JobPoints, *, ok: 
                     point_times=pts.point_times, true_radius=g.true_radius, true_centre=g.true_centre,
                     out_dir=out, positioning_error=pts.positioning_error)
     if len(measured) >= 5:
-        res.fit = F.compensate_probe_radius(F.fit_sphere(measured), g.ball_radius)
+        # The measured centres: the qualified (effective) ball radius if the job has one;
+        # the true ball centres: the ball's own radius.
+        res.fit = F.compensate_probe_radius(F.fit_sphere(measured), effective_ball_radius(job, g))
         if np.all(np.isfinite(true)):
             res.fit_true = F.compensate_probe_radius(F.fit_sphere(true), g.ball_radius)
     predicted = len(measured) and np.all(np.isfinite(cov)) and \
@@ -489,7 +509,8 @@ def make_report(scenario: Scenario, res: JobResult, parts: JobParts, points) -> 
         "points_planned": res.n_targets,
         "sphere_nominal": {"centre_mm": (g.centre * 1e3).tolist(), "radius_mm": g.radius * 1e3},
         "sphere_true": {"centre_mm": (g.true_centre * 1e3).tolist(), "radius_mm": g.true_radius * 1e3},
-        "stylus_ball_radius_mm": g.ball_radius * 1e3,
+        "stylus_ball_radius_mm": effective_ball_radius(job, g) * 1e3,
+        "nominal_ball_radius_mm": g.ball_radius * 1e3,
         "pattern": "ISO 10360-5 single-stylus form test: 1 pole + 4 @ 22.5 + 8 @ 45 + 4 @ 67.5 + 8 @ 90 deg "
                    "from the pole (first n_points)",
         "timing": {
@@ -540,7 +561,7 @@ def write_reports(res: JobResult, out: Path, text_lines=(), json_default=float):
     if "fit" in r:
         f = r["fit"]
         lines += [f"sphere fit ({f['n_points']} points, geometric least squares, probe radius "
-                  f"{r['stylus_ball_radius_mm']:.3f} mm compensated):",
+                  f"{r['stylus_ball_radius_mm']:.4f} mm compensated):",
                   f"  radius      {f['radius_mm']:.6f} mm  (true {r['sphere_true']['radius_mm']:.6f} mm, "
                   f"error {f['radius_error_um']:+.4f} um)",
                   f"              fit sigma {f['sigma_radius_mm'] * 1e3:.4f} um from the residuals only "

@@ -101,6 +101,10 @@ class JobSpec:
     # stages have no play, and compensating one would add b/2 of error at every
     # reversal). On hardware the preset's value is always used.
     backlash_compensation: bool = True
+    # Stylus ball radius the sphere fit compensates [m]: 0 = the preset's nominal radius;
+    # a probe qualification (``microcmm simulate --qualify``) gives the effective one,
+    # the nominal radius less the mean pre-travel (ISO 10360-5 practice).
+    effective_ball_radius: float = 0.0
     max_sim_time: float = 0.0  # stop the simulation after this [s]; 0: estimated from the job
 
     def validate(self):
@@ -109,6 +113,8 @@ class JobSpec:
 
         if self.kind != "sphere":
             bad("kind", "only 'sphere' jobs are implemented")
+        if not 0.0 <= self.effective_ball_radius < 0.05:
+            bad("effective_ball_radius", "must be 0 (nominal) or a radius in metres below 0.05 m")
         if self.controller not in CONTROLLERS:
             bad("controller", f"must be one of {CONTROLLERS}")
         if self.transit_moves not in CONTROLLERS:

@@ -32,3 +32,26 @@ def test_seeds_pool_the_coverage_of_repeated_runs(tmp_path, capsys):
     assert pooled["inside_95"] == pytest.approx(inside / 6)
     assert pooled["mean_d2"] == pytest.approx(sum(r["mean_d2"] * r["points"] for r in seeds) / 6)
     assert "pooled:" in capsys.readouterr().out
+
+
+def test_probe_qualification_removes_the_pretravel_bias(tmp_path):
+    """--qualify on the reference sphere: the effective ball radius is the nominal less the mean
+    pre-travel (between p_z and p_xy + variation of the TP8 model along the touched normals); a
+    job with another seed measured with it has its radius bias removed."""
+    from analysis.machine import load_machine
+    from diagrams.scenario import ProbeModel
+
+    base = ["--plant", "kinematic", "--set", "job.n_points=13", "--set", "components.stage_positioning_error=false",
+            "--quiet"]
+    assert main(["simulate", "--qualify", "--out", str(tmp_path / "q"), *base]) == 0
+    q = json.loads((tmp_path / "q" / "qualification.json").read_text())
+    pr, model = load_machine("thesis_prototype").probe, ProbeModel()
+    lo = -(model.pretravel_xy + pr.pretravel_variation + pr.repeatability_2sigma)
+    hi = -(model.pretravel_z - pr.repeatability_2sigma)
+    assert lo * 1e6 <= q["shift_um"] <= hi * 1e6, q
+    errs = []
+    for extra in ([], ["--set", f"job.effective_ball_radius={q['effective_ball_radius_m']!r}"]):
+        out = tmp_path / f"m{len(extra)}"
+        assert main(["simulate", "--set", "random_seed=2", "--out", str(out), *base, *extra]) == 0
+        errs.append(json.loads((out / "report.json").read_text())["fit"]["radius_error_um"])
+    assert abs(errs[0]) > 1.0 and abs(errs[1]) < 0.25 * abs(errs[0]), errs

@@ -13,7 +13,7 @@ from analysis import stage_model as sm
 from analysis.machine import load_machine
 from diagrams.scenario import ComponentModels, LaserModel, MotorModel, ProbeModel, Workpiece
 from systems.lasers import OptoNcdtLasers
-from systems.motors import LASTERR, SPEED, ZaberStages
+from systems.motors import BAD_SPEED, LASTERR, SPEED, ZaberStages
 from systems.probe import (TouchTriggerProbe, block_distance, pretravel, ring_distance, sphere_distance)
 
 MACHINE = load_machine("thesis_prototype")
@@ -172,6 +172,7 @@ def test_speed_port_sets_the_speed_of_the_next_moves():
     rig.sys.GetInputPort("speed").FixValue(rig.ctx, [-1e-3, 2 * MACHINE.stage.max_speed, 0.0])
     rig.advance(rig.ctx.get_time() + 0.05)
     np.testing.assert_array_equal(rig.sys.internal(rig.ctx, LASTERR)[:2], [42, 42])
+    np.testing.assert_array_equal(rig.sys.internal(rig.ctx, SPEED), [BAD_SPEED, BAD_SPEED, 0.0])
     # ... and so is every move of those stages until a valid speed arrives (as the hardware adapter)
     z = rig.true()
     rig.command([z[0] - 1e-3, z[1] - 1e-3, z[2] + 1e-3])

@@ -47,6 +47,8 @@ from pathlib import Path
 
 import numpy as np
 
+from analysis.machine import named_yaml
+
 BUDGET_DIR = Path(__file__).parent / "budgets"
 
 DISTRIBUTIONS = ("rectangular", "normal")
@@ -171,16 +173,7 @@ def budget_names() -> list[str]:
 
 
 def budget_path(name_or_path) -> Path:
-    p = Path(name_or_path)
-    if p.suffix in (".yaml", ".yml"):
-        if not p.exists():
-            raise FileNotFoundError(f"budget file {str(p)!r} does not exist")
-        return p
-    c = BUDGET_DIR / f"{name_or_path}.yaml"
-    if not c.exists():
-        raise ValueError(f"unknown budget {str(name_or_path)!r}; known: {', '.join(budget_names())} "
-                         "(or give a .yaml file)")
-    return c
+    return named_yaml(name_or_path, BUDGET_DIR, "budget", "budget")
 
 
 def load_budget(name_or_path: str | os.PathLike = "table6") -> Budget:

@@ -210,18 +210,23 @@ def preset_names() -> list[str]:
     return sorted(p.stem for p in PRESET_DIR.glob("*.yaml"))
 
 
-def preset_path(name_or_path: str | os.PathLike) -> Path:
-    """Resolve a preset name or a YAML file path."""
+def named_yaml(name_or_path: str | os.PathLike, folder: Path, what: str, kind: str) -> Path:
+    """A YAML file given by path, or by name in ``folder``; errors name ``what`` (file) / ``kind`` (name)."""
     p = Path(name_or_path)
     if p.suffix in (".yaml", ".yml"):
         if not p.exists():
-            raise FileNotFoundError(f"machine file {str(p)!r} does not exist")
+            raise FileNotFoundError(f"{what} file {str(p)!r} does not exist")
         return p
-    candidate = PRESET_DIR / f"{name_or_path}.yaml"
+    candidate = folder / f"{name_or_path}.yaml"
     if not candidate.exists():
-        raise ValueError(f"unknown machine preset {str(name_or_path)!r}; known: {', '.join(preset_names())} "
-                         "(or give a .yaml file)")
+        known = ", ".join(sorted(q.stem for q in folder.glob("*.yaml")))
+        raise ValueError(f"unknown {kind} {str(name_or_path)!r}; known: {known} (or give a .yaml file)")
     return candidate
+
+
+def preset_path(name_or_path: str | os.PathLike) -> Path:
+    """Resolve a preset name or a YAML file path."""
+    return named_yaml(name_or_path, PRESET_DIR, "machine", "machine preset")
 
 
 def load_machine(name_or_path: str | os.PathLike = "thesis_prototype") -> Machine:

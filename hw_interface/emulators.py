@@ -436,6 +436,46 @@ class _Worker:
     def _close_endpoints(self) -> None: ...
 
 
+class _ChannelFaults:
+    """Faults of an emulator with numbered channels: target '<kind>' applies to every
+    channel, '<kind>N' to channel N (1-based); merged, '_at' times count from when applied."""
+
+    fault_kind = ""  # "zaber" | "laser"
+    fault_label = ""  # for messages
+
+    def _n_fault_channels(self) -> int:
+        raise NotImplementedError
+
+    def _apply(self, spec: dict[str, Faults], now: float, replace: bool = False) -> None:
+        kind = self.fault_kind
+        with self._lock:
+            if replace:
+                self._spec = dict(spec)
+                self._t_applied = {k: now for k in spec}
+            else:
+                for k, f in spec.items():
+                    self._spec[k] = self._spec.get(k, Faults()).merged(f)
+                    self._t_applied[k] = now
+            active = []
+            for ch in range(self._n_fault_channels()):
+                k = f"{kind}{ch + 1}"
+                f = self._spec.get(kind, Faults()).merged(self._spec.get(k))
+                t0 = self._t_applied.get(k, self._t_applied.get(kind, now))
+                active.append(_ActiveFaults(f, t0))
+            self._active = active
+
+    def inject(self, spec: str | Mapping) -> None:
+        """Add faults while running (merged over the current ones; `_at` counts from now)."""
+        parsed = parse_faults(spec)
+        for k in parsed:
+            if _target_kind(k) != self.fault_kind:
+                raise ValueError(f"{k} is not a {self.fault_label} fault target")
+        self._apply(parsed, time.monotonic())
+
+    def clear_faults(self) -> None:
+        self._apply({}, time.monotonic(), replace=True)
+
+
 # --------------------------------------------------------------------------------------
 # Zaber
 # --------------------------------------------------------------------------------------
@@ -564,10 +604,11 @@ class _EmuStage:
     last_track: float = -math.inf
 
 
-class ZaberEmulator(_Worker):
+class ZaberEmulator(_ChannelFaults, _Worker):
     """A chain of emulated Zaber Binary devices on one port (`url`)."""
 
     name = "ZaberEmulator"
+    fault_kind, fault_label = "zaber", "Zaber"
 
     def __init__(
         self,
@@ -627,33 +668,8 @@ class ZaberEmulator(_Worker):
     def _on_start(self) -> None:
         self._apply(self._spec, time.monotonic(), replace=True)
 
-    def _apply(self, spec: dict[str, Faults], now: float, replace: bool = False) -> None:
-        with self._lock:
-            if replace:
-                self._spec = dict(spec)
-                self._t_applied = {k: now for k in spec}
-            else:
-                for k, f in spec.items():
-                    self._spec[k] = self._spec.get(k, Faults()).merged(f)
-                    self._t_applied[k] = now
-            active = []
-            for s in self.stages:
-                k = f"zaber{s.axis + 1}"
-                f = self._spec.get("zaber", Faults()).merged(self._spec.get(k))
-                t0 = self._t_applied.get(k, self._t_applied.get("zaber", now))
-                active.append(_ActiveFaults(f, t0))
-            self._active = active
-
-    def inject(self, spec: str | Mapping) -> None:
-        """Add faults while running (merged over the current ones; `_at` counts from now)."""
-        parsed = parse_faults(spec)
-        for k in parsed:
-            if _target_kind(k) != "zaber":
-                raise ValueError(f"{k} is not a Zaber fault target")
-        self._apply(parsed, time.monotonic())
-
-    def clear_faults(self) -> None:
-        self._apply({}, time.monotonic(), replace=True)
+    def _n_fault_channels(self) -> int:
+        return len(self.stages)
 
     # ------------------------------------------------------------- truth for tests
     def positions_m(self) -> list[float]:
@@ -894,10 +910,11 @@ class IdealLaserBackend:
             return self._d[channel]
 
 
-class OptoNcdtEmulator(_Worker):
+class OptoNcdtEmulator(_ChannelFaults, _Worker):
     """optoNCDT 1302 sensors streaming paced two-byte values, one port per channel (`urls`)."""
 
     name = "OptoNcdtEmulator"
+    fault_kind, fault_label = "laser", "laser"
 
     def __init__(self, backend: LaserBackend | None = None, *, channels: int = 3, transport: str = "pty",
                  rate_hz: float = 750.0, conversion: LaserConversion = LaserConversion(),
@@ -926,31 +943,8 @@ class OptoNcdtEmulator(_Worker):
         self.sent = [0] * self.channels
         self.skipped = [0] * self.channels
 
-    def _apply(self, spec: dict[str, Faults], now: float, replace: bool = False) -> None:
-        with self._lock:
-            if replace:
-                self._spec = dict(spec)
-                self._t_applied = {k: now for k in spec}
-            else:
-                for k, f in spec.items():
-                    self._spec[k] = self._spec.get(k, Faults()).merged(f)
-                    self._t_applied[k] = now
-            self._active = []
-            for ch in range(self.channels):
-                k = f"laser{ch + 1}"
-                f = self._spec.get("laser", Faults()).merged(self._spec.get(k))
-                t0 = self._t_applied.get(k, self._t_applied.get("laser", now))
-                self._active.append(_ActiveFaults(f, t0))
-
-    def inject(self, spec: str | Mapping) -> None:
-        parsed = parse_faults(spec)
-        for k in parsed:
-            if _target_kind(k) != "laser":
-                raise ValueError(f"{k} is not a laser fault target")
-        self._apply(parsed, time.monotonic())
-
-    def clear_faults(self) -> None:
-        self._apply({}, time.monotonic(), replace=True)
+    def _n_fault_channels(self) -> int:
+        return self.channels
 
     def stats(self) -> dict:
         elapsed = time.monotonic() - self._t_start

@@ -348,3 +348,17 @@ def test_benchmarks_report_measured_figures():
         assert key in figures and math.isfinite(figures[key]) and figures[key] > 0
     assert figures["laser_target_rate_hz"] == 750.0
     assert figures["zaber_dead_device_detection_s"] < 0.5
+
+
+def test_inject_names_a_target_of_another_device():
+    """A fault for another device is refused, naming it; per-channel faults apply to that channel only."""
+    with ZaberEmulator(n_devices=2, transport="pty", baudrate=None) as emu:
+        with pytest.raises(ValueError, match="laser1 is not a Zaber fault target"):
+            emu.inject("laser1:mute")
+        emu.inject("zaber2:mute")
+        assert [a.f.mute_at for a in emu._active] == [None, 0.0]
+        emu.clear_faults()
+        assert [a.f.mute_at for a in emu._active] == [None, None]
+    with OptoNcdtEmulator(IdealLaserBackend([0.1, 0.1]), channels=2) as emu:
+        with pytest.raises(ValueError, match="zaber1 is not a laser fault target"):
+            emu.inject("zaber1:mute")

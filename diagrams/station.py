@@ -14,8 +14,9 @@ tests and tools). ``plant`` chooses the machine model behind the same ports:
 
 Device timing (see each module): the stages update every 5 ms (the command
 latency; the carriages follow the chord between updates at the plant step),
-the lasers sample at 750 Hz and publish at the next 1 ms tick, the probe
-samples every 1 ms.
+the lasers sample at 750 Hz and publish at the next 1 ms tick, the probe's
+switch is evaluated whenever it is read (its seat state every 5 ms);
+``motors.speed`` sets each stage's speed limit for its next moves.
 
 ``hardware=True`` builds the hardware station (pyserial adapters, diagrams/hardware_station.py)
 from the scenario's ``hardware`` URLs; its ``sim.`` truth ports carry NaN unless sim-backed

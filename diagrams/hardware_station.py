@@ -5,7 +5,7 @@ returns) builds a Diagram of three adapter LeafSystems (``hw_interface.adapters`
 around the pyserial drivers, and exports exactly the non-``sim.`` ports of the
 simulated station (diagrams/PORTS.md: same names, sizes, kinds, SI units):
 
-    motors.position_command, motors.stop  ->  ZaberStagesAdapter (one Zaber chain)
+    motors.position_command, motors.stop, motors.speed  ->  ZaberStagesAdapter (one Zaber chain)
     motors.position_reported, motors.status    <-  ZaberStagesAdapter
     lasers.distance, lasers.status             <-  LaserArrayAdapter (three optoNCDT 1302)
     probe.triggered, probe.overtravel          <-  ProbeAdapter (TP8 interface relay line)

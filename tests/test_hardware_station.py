@@ -217,15 +217,21 @@ def _detect(sim, ctx, station, inject, timeout=2.0):
     return fault, fault.wall_time - w0
 
 
-def test_dead_stage_detected_within_half_a_second_and_stages_stopped(rig):
-    _, emu, station, sim, ctx = rig
+def _moving(station, sim, ctx, dz):
+    """Start moves of dz [m] from where the stages are and run 0.3 s into them; returns the start."""
     z0 = station.hardware.motors.positions()
     cmd = station.GetInputPort("motors.position_command")
     cmd.FixValue(ctx, z0)
     sim.Initialize()
     sim.AdvanceTo(0.2)
-    cmd.FixValue(ctx, z0 + np.array([20e-3, 20e-3, 20e-3]))  # long moves, still running at the fault
+    cmd.FixValue(ctx, z0 + np.asarray(dz, float))
     sim.AdvanceTo(ctx.get_time() + 0.3)
+    return z0
+
+
+def test_dead_stage_detected_within_half_a_second_and_stages_stopped(rig):
+    _, emu, station, sim, ctx = rig
+    _moving(station, sim, ctx, [20e-3, 20e-3, 20e-3])  # long moves, still running at the fault
     fault, dt = _detect(sim, ctx, station, lambda: emu.zaber.inject("zaber2:mute"))
     assert dt < 0.5, f"dead device detected after {dt:.3f} s"
     assert fault.device == "motors" and "stage b (Zaber device 2)" in fault.channel
@@ -243,13 +249,7 @@ def test_dead_stage_detected_within_half_a_second_and_stages_stopped(rig):
 
 def test_dead_laser_detected_within_half_a_second_and_interlock_stops_stages(rig):
     _, emu, station, sim, ctx = rig
-    z0 = station.hardware.motors.positions()
-    cmd = station.GetInputPort("motors.position_command")
-    cmd.FixValue(ctx, z0)
-    sim.Initialize()
-    sim.AdvanceTo(0.2)
-    cmd.FixValue(ctx, z0 + np.array([20e-3, 0.0, 0.0]))
-    sim.AdvanceTo(ctx.get_time() + 0.3)
+    z0 = _moving(station, sim, ctx, [20e-3, 0.0, 0.0])
     fault, dt = _detect(sim, ctx, station, lambda: emu.lasers.inject("laser2:mute"))
     assert dt < 0.5, f"dead laser detected after {dt:.3f} s"
     assert fault.device == "lasers" and fault.channel == "laser b" and fault.port == emu.urls["laser_b"]

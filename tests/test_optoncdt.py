@@ -80,16 +80,20 @@ def test_conversion_inverse_and_errors():
 
 
 # ------------------------------------------------------------------ decoder properties
-@settings(max_examples=500, deadline=None)
-@given(st.lists(st.integers(0, 16383), max_size=60), st.lists(st.integers(1, 9), max_size=20))
-def test_round_trip_split_across_reads_hypothesis(values, cuts):
-    data = encode_values(values)
-    dec = OptoNcdtDecoder()
+def _feed_in_cuts(dec, data, cuts) -> list:
+    """Feed data to the decoder in pieces of the given lengths (then the rest); the values out."""
     out, pos = [], 0
     for c in cuts:
         out += dec.feed(data[pos : pos + c]).values.tolist()
         pos += c
-    out += dec.feed(data[pos:]).values.tolist()
+    return out + dec.feed(data[pos:]).values.tolist()
+
+
+@settings(max_examples=500, deadline=None)
+@given(st.lists(st.integers(0, 16383), max_size=60), st.lists(st.integers(1, 9), max_size=20))
+def test_round_trip_split_across_reads_hypothesis(values, cuts):
+    dec = OptoNcdtDecoder()
+    out = _feed_in_cuts(dec, encode_values(values), cuts)
     assert out == values and dec.discarded == 0
 
 
@@ -97,11 +101,7 @@ def test_round_trip_split_across_reads_hypothesis(values, cuts):
 @given(st.binary(max_size=100), st.lists(st.integers(1, 9), max_size=20))
 def test_random_bytes_match_reference_hypothesis(data, cuts):
     dec = OptoNcdtDecoder()
-    out, pos = [], 0
-    for c in cuts:
-        out += dec.feed(data[pos : pos + c]).values.tolist()
-        pos += c
-    out += dec.feed(data[pos:]).values.tolist()
+    out = _feed_in_cuts(dec, data, cuts)
     ref_values, ref_discarded = reference_decode(data)
     assert out == ref_values
     pending = 1 if data and data[-1] & 0x80 else 0  # a trailing high byte waits for its low byte

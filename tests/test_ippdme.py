@@ -306,7 +306,8 @@ def _errors(replies):
 
 @pytest.fixture(scope="module")
 def server():
-    from diagrams.ippdme.server import DmeServer, SimMachine
+    from diagrams.ippdme.server import DmeServer
+    from diagrams.live_machine import SimMachine
     from diagrams.scenario import load_scenario
 
     sc = load_scenario(None, overrides=["components.ideal=true", "plant=kinematic"])

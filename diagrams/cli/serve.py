@@ -39,7 +39,8 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    from diagrams.ippdme.server import DmeServer, SimMachine
+    from diagrams.ippdme.server import DmeServer
+    from diagrams.live_machine import SimMachine
     from diagrams.scenario import load_scenario
 
     overrides = list(args.overrides) + (["components.ideal=true"] if args.ideal else [])

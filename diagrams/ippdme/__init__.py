@@ -2,10 +2,10 @@
 
 ``protocol``: the pure codec (lines -> tag, command, arguments; replies, events
 and errors -> lines; the error table; the Tool property tree; coordinate systems).
-``server``: ``SimMachine`` (the job diagram with an empty executor program, run by
-one simulator thread), ``DmeSession`` (I++ commands -> executor commands on the
+``server``: ``DmeSession`` (I++ commands -> executor commands on the
 ``CommandQueue``, their ``CommandEvent`` records -> replies) and ``DmeServer``
-(the TCP listener, one session at a time). ``microcmm serve`` starts it
+(the TCP listener, one session at a time), over the
+machine of ``diagrams/live_machine.py`` (the job diagram on one simulator thread). ``microcmm serve`` starts it
 (``diagrams/cli/serve.py``). What is supported, units, frames, error codes:
 ``diagrams/ippdme/README.md``.
 """

@@ -6,7 +6,8 @@ the machine frame (thesis Ch. 6.2: a Mitutoyo Bright Apex 710, 5 um volumetric).
 
 Parameters (21): per pivot line (g_i, h_i, m_i, n_i); the beam angles
 beta_ab, beta_bc, beta_ca; the dead distances d_i; and a zero offset o_i per stage
-(pivot height z_i = s_i + o_i). Residuals per pose (6):
+(pivot height z_i = s_i + o_i, ``PivotLine.o``: part of the identified machine, so the
+calibrated preset runs wherever a preset runs). Residuals per pose (6):
   - tip: the master tip minus the tip trilaterated from the model's pivots
     P_i(s_i + o_i) and legs r_i + d_i (3, in metres);
   - rigidity: the cosine of the angle between (P_i - T) and (P_j - T) at the
@@ -55,7 +56,7 @@ class CalibrationData:
 
 @dataclass
 class CalibrationResult:
-    machine: Machine  # the identified machine (stage offsets folded into the lines)
+    machine: Machine  # the identified machine, stage offsets included (PivotLine.o)
     params: np.ndarray  # (21,)
     sigma: np.ndarray  # standard uncertainty of each parameter (21,)
     correlation: np.ndarray  # (21, 21)
@@ -66,25 +67,23 @@ class CalibrationResult:
     names: tuple = tuple(PARAM_NAMES)
 
 
-def pack(machine: Machine, offsets=(0.0, 0.0, 0.0)) -> np.ndarray:
+def pack(machine: Machine) -> np.ndarray:
+    """The machine's 21 geometric parameters in ``PARAM_NAMES`` order [m, -, rad]."""
     p = []
     for line in machine.pivot_lines:
         p += [line.g, line.h, line.m, line.n]
     p += [machine.beta_ab, machine.beta_bc, machine.beta_ca]
     p += list(machine.dead_distance)
-    p += list(offsets)
+    p += [line.o for line in machine.pivot_lines]
     return np.array(p, float)
 
 
 def unpack(machine: Machine, p) -> Machine:
-    """A copy of ``machine`` carrying the line, angle and dead-distance parameters.
-
-    The stage zero offsets (params[18:21]) are not part of the Machine: its
-    convention is stage reading = pivot height; apply them with ``stage_to_height``.
-    """
+    """A copy of ``machine`` carrying the 21 parameters ``p`` (lines, angles, dead distances, stage offsets)."""
     m = copy.deepcopy(machine)
     for i, line in enumerate(m.pivot_lines):
         line.g, line.h, line.m, line.n = (float(v) for v in p[4 * i:4 * i + 4])
+        line.o = float(p[18 + i])
     m.beta_ab, m.beta_bc, m.beta_ca = (float(v) for v in p[12:15])
     m.dead_distance = [float(v) for v in p[15:18]]
     for attr in ("_ref_R_cache",):
@@ -95,8 +94,7 @@ def unpack(machine: Machine, p) -> Machine:
 
 def _residuals(p, base: Machine, data: CalibrationData, Winv, w_ang: float, scale: float):
     m = unpack(base, p)
-    z = data.stage + p[18:21][None]
-    P = K.pivot_points(m, z)
+    P = K.pivot_points(m, data.stage)
     legs = data.laser + p[15:18][None]
     tip, _ = K.trilaterate(P, legs)
     r_tip = np.einsum("nij,nj->ni", Winv, data.tip - tip)
@@ -152,7 +150,7 @@ def calibrate(nominal: Machine, data: CalibrationData, sigma_tip: float = 2e-6, 
     ev = np.linalg.eigvalsh(JTJ)
     res = f(sol.x)
     n = len(data.tip)
-    P = K.pivot_points(unpack(nominal, p), data.stage + p[18:21][None])
+    P = K.pivot_points(unpack(nominal, p), data.stage)
     r_tip = data.tip - K.trilaterate(P, data.laser + p[15:18][None])[0]
     r_ang = res[3 * n:] / w_ang
     return CalibrationResult(
@@ -162,16 +160,11 @@ def calibrate(nominal: Machine, data: CalibrationData, sigma_tip: float = 2e-6, 
         fixed=list(fix))
 
 
-def stage_to_height(result: CalibrationResult, stage) -> np.ndarray:
-    """Stage readings (N,3) [m] -> pivot heights with the identified offsets."""
-    return np.asarray(stage, float) + result.params[18:21][None]
-
-
 def synthesize(true_machine: Machine, n_poses: int, seed: int = 0, sigma_tip: float = 2e-6,
-               sigma_laser: float = 20e-6, offsets=(0.0, 0.0, 0.0)) -> CalibrationData:
+               sigma_laser: float = 20e-6) -> CalibrationData:
     """Calibration poses spread over the work envelope, observed with noise.
 
-    The truth is ``true_machine`` with stage zero ``offsets``; the master tip
+    The truth is ``true_machine`` (its stage offsets included); the master tip
     carries N(0, sigma_tip) per axis and each laser reading N(0, sigma_laser).
     """
     rng = np.random.default_rng(seed)
@@ -180,6 +173,6 @@ def synthesize(true_machine: Machine, n_poses: int, seed: int = 0, sigma_tip: fl
     pose = K.inverse(true_machine, tips)
     if not K.reachability(true_machine, pose).reachable.all():
         raise ValueError("synthesize: some calibration poses are not reachable on the true machine")
-    stage = pose.z - np.asarray(offsets)[None]
+    stage = pose.z
     laser = pose.laser + rng.normal(0, sigma_laser, pose.laser.shape)
     return CalibrationData(stage=stage, laser=laser, tip=tips + rng.normal(0, sigma_tip, tips.shape))

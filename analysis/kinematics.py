@@ -234,7 +234,7 @@ def _orientation(machine: Machine, tip, pivots, legs):
 def _reference_orientation(machine: Machine):
     cache = getattr(machine, "_ref_R_cache", None)
     key = (tuple(machine.reference_heights), machine.beta_ab, machine.beta_bc, machine.beta_ca,
-           tuple((p.g, p.h, p.m, p.n) for p in machine.pivot_lines))
+           tuple((p.g, p.h, p.m, p.n, p.o) for p in machine.pivot_lines))
     if cache is not None and cache[0] == key:
         return cache[1]
     legs, _ = _solve_legs(machine, pivot_points(machine, np.asarray(machine.reference_heights)[None]))

@@ -9,7 +9,10 @@ impossible geometry is a ``ValueError`` naming the field and the value).
 Frames (BUILD.md, Architecture): the machine frame is the frame of the identified pivot
 lines (thesis Appendix B-1) translated so that its origin is the centroid of the
 three pivot-line points at z = 0; axes parallel to it; z up. Pivot i moves on the
-line x_i = g_i + h_i z_i, y_i = m_i + n_i z_i (thesis eqs 10-11).
+line x_i = g_i + h_i z_i, y_i = m_i + n_i z_i (thesis eqs 10-11), where z_i = s_i + o_i
+is its height for the stage reading s_i and the stage's zero offset o_i (0 in the
+presets; identified by calibration, drawn for an as-built twin). Everywhere else in
+the code "z" (kinematics inputs, reference_heights, stage limits) is the stage reading.
 """
 
 
@@ -26,12 +29,13 @@ LEGS = ("a", "b", "c")
 
 @dataclass
 class PivotLine:
-    """Line of pivot i in the machine frame: x = g + h z, y = m + n z."""
+    """Line of pivot i in the machine frame: x = g + h z, y = m + n z, z = s + o (s: stage reading)."""
 
     g: float = 0.0  # x at z = 0 [m]
     h: float = 0.0  # dx/dz [-]
     m: float = 0.0  # y at z = 0 [m]
     n: float = 0.0  # dy/dz [-]
+    o: float = 0.0  # stage zero offset: pivot height when the stage reads 0 [m]
 
 
 @dataclass
@@ -104,8 +108,8 @@ class Machine:
     # Derived, vectorisation-friendly arrays -------------------------------
     @property
     def G(self) -> np.ndarray:
-        """Pivot-line points at z = 0, shape (3, 3), rows a, b, c [m]."""
-        return np.array([[p.g, p.m, 0.0] for p in self.pivot_lines])
+        """Pivot positions at stage reading 0, shape (3, 3), rows a, b, c [m] (P_i = G_i + s_i H_i)."""
+        return np.array([[p.g + p.h * p.o, p.m + p.n * p.o, p.o] for p in self.pivot_lines])
 
     @property
     def H(self) -> np.ndarray:
@@ -149,6 +153,8 @@ class Machine:
             for key in ("h", "n"):
                 v = getattr(p, key)
                 _check(abs(v) < 0.5, f"pivot_lines[{i}].{key}", v, "slope must be small (stage lines are near vertical)")
+            _check(math.isfinite(p.o) and abs(p.o) < 0.05, f"pivot_lines[{i}].o", p.o,
+                   "stage zero offset must be under 50 mm, in metres (millimetres given?)")
         for key in ("beta_ab", "beta_bc", "beta_ca"):
             v = getattr(self, key)
             _check(0.1 < v < 2.0, key, v, "must be an angle in radians between beams (degrees given?)")

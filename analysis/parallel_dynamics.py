@@ -403,7 +403,7 @@ def draw_errors(budget, rng: np.random.Generator) -> GeometricErrors:
 def true_machine(machine: Machine, err: GeometricErrors) -> Machine:
     """The machine as built: nominal geometry plus the mechanism errors and true d_i."""
     m = copy.deepcopy(machine)
-    m.pivot_lines = [PivotLine(g=p.g + err.pivot_x[i], h=p.h, m=p.m + err.pivot_y[i], n=p.n)
+    m.pivot_lines = [PivotLine(g=p.g + err.pivot_x[i], h=p.h, m=p.m + err.pivot_y[i], n=p.n, o=p.o)
                      for i, p in enumerate(machine.pivot_lines)]
     m.beta_ab = machine.beta_ab + err.beta[0]
     m.beta_bc = machine.beta_bc + err.beta[1]

@@ -41,7 +41,7 @@ from analysis.machine import load_machine
 from analysis.statistics import CHI2_3_95
 from diagrams.job_report import make_report, plot_job, write_replay, write_reports
 from diagrams.job_targets import SphereJobGeometry, effective_ball_radius, sphere_targets
-from diagrams.scenario import Scenario, initial_heights
+from diagrams.scenario import Scenario, as_built_report, initial_heights
 from diagrams.station import MakeStation
 from systems.controller_records import MeasuredPoint
 from systems.estimator import TipEstimator
@@ -409,7 +409,8 @@ def run_job(scenario: Scenario, out_dir=None, plant: str | None = None, meshcat:
 def job_manifest(scenario: Scenario, parts: JobParts) -> dict:
     """What a sphere job's points belong to (``diagrams/run_folder.py``): checked on resume."""
     g = parts.geometry
-    return {"job": scenario.job.kind, "machine": scenario.machine, "workpiece": scenario.job.workpiece,
+    return {"job": scenario.job.kind, "machine": scenario.machine, "as_built": as_built_report(scenario),
+            "workpiece": scenario.job.workpiece,
             "sphere_centre_um": [round(float(v) * 1e6) for v in g.centre], "sphere_radius_um": round(g.radius * 1e6),
             "points_planned": len(g.targets),
             "nominal_touches_um": [[round(float(v) * 1e6) for v in t.contact] for t in g.targets]}

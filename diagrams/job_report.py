@@ -13,6 +13,7 @@ import numpy as np
 from analysis import kinematics as K
 from analysis.statistics import CHI2_3_95
 from diagrams.job_targets import effective_ball_radius
+from diagrams.scenario import as_built_report
 
 
 def make_report(scenario: Scenario, res: JobResult, parts: JobParts, points) -> dict:
@@ -20,6 +21,7 @@ def make_report(scenario: Scenario, res: JobResult, parts: JobParts, points) -> 
     g = parts.geometry
     rep = {
         "machine": scenario.machine,
+        "as_built": as_built_report(scenario),
         "ideal_components": bool(scenario.components.ideal),
         "plant": res.plant,
         "controller": res.controller,

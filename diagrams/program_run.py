@@ -36,7 +36,7 @@ from diagrams import job as J
 from diagrams import run_folder as RF
 from diagrams.program import (FORM_EVALUATIONS, Program, check_reachable, plan_features, placed_workpieces,
                               to_machine, validate_program)
-from diagrams.scenario import Scenario, initial_heights
+from diagrams.scenario import Scenario, as_built_report, initial_heights
 from systems.commands import CommandQueue, PtMeas
 
 
@@ -565,7 +565,7 @@ def program_report(program: Program, scenario: Scenario, res: ProgramResult) -> 
                       "u_points_independent": _scaled(e.u_points, e.unit),
                       "true": _scaled(e.true_value, e.unit),
                       "error": _scaled(e.value - e.true_value, e.unit), "problem": e.problem})
-    return {"program": program.name, "machine": scenario.machine,
+    return {"program": program.name, "machine": scenario.machine, "as_built": as_built_report(scenario),
             "ideal_components": bool(scenario.components.ideal), "random_seed": scenario.random_seed,
             "result": "done" if res.ok else "fault", "fault": res.fault, "features": feats, "evaluations": evals,
             "alignment": program.part.alignment.method or "nominal placement",

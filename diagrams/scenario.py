@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from analysis import kinematics as K
+from analysis.as_built import AsBuiltSpec, true_machine
 from analysis.machine import load_machine
 from systems.job_spec import JobSpec
 
@@ -133,7 +134,8 @@ class DeviceModels:
 
 @dataclass
 class Scenario:
-    machine: str = "thesis_prototype"  # preset name or YAML file
+    machine: str = "thesis_prototype"  # preset name or YAML file: what the controller believes
+    as_built: AsBuiltSpec = field(default_factory=AsBuiltSpec)  # how the simulated machine deviates from it
     components: ComponentModels = field(default_factory=ComponentModels)
     devices: DeviceModels = field(default_factory=DeviceModels)
     workpieces: list[Workpiece] = field(default_factory=lambda: [Workpiece()])
@@ -396,6 +398,21 @@ def validate_scenario(scenario: Scenario) -> Scenario:
     if not machine.probe.stylus_ball_radius > 0:
         _bad("machine", sc.machine, f"machine field 'probe.stylus_ball_radius' = "
              f"{machine.probe.stylus_ball_radius!r}: must be > 0 m (the ball the touches are compensated for)")
+    ab = sc.as_built
+    if ab.budget:
+        from analysis.budgets import load_budget
+
+        try:
+            load_budget(ab.budget)
+        except (ValueError, FileNotFoundError) as exc:
+            _bad("as_built.budget", ab.budget, " ".join(str(exc).split()))
+    if isinstance(ab.seed, bool) or not -1 <= ab.seed < MAX_SEED:
+        _bad("as_built.seed", ab.seed, "must be an integer in [0, 2^63), or -1 for the scenario's random_seed")
+    if ab.active:
+        try:
+            twin_machine(sc)
+        except ValueError as exc:
+            raise ValueError(" ".join(str(exc).split())) from None
     if sc.plant not in PLANT_KINDS:
         _bad("plant", sc.plant, f"must be one of {', '.join(PLANT_KINDS)}")
     if isinstance(sc.random_seed, bool) or not 0 <= sc.random_seed < MAX_SEED:
@@ -517,6 +534,24 @@ def load_scenario(path=None, overrides=()) -> Scenario:
             _set_path(tree, key.strip(), _parse_value(text))
         scenario = _load_typed(tree, "overrides " + " ".join(map(repr, overrides)))
     return validate_scenario(scenario)
+
+
+def twin_machine(scenario: Scenario):
+    """The machine the simulated plant, lasers and probe use: the preset as built (``as_built``)."""
+    return true_machine(load_machine(scenario.machine), scenario.as_built, scenario.random_seed)
+
+
+def as_built_report(scenario: Scenario) -> dict:
+    """The report's statement of the twin's geometry: the preset exactly, or its deviations."""
+    if not scenario.as_built.active:
+        return {"twin": f"the preset {scenario.machine} exactly (no as-built deviations)"}
+    from analysis.as_built import deviation_table
+
+    ab = scenario.as_built
+    return {"twin": "as built: the plant, lasers and probe use the deviated geometry; the IK planner, the "
+                    f"estimator and the controller use the preset {scenario.machine}",
+            "budget": ab.budget or None, "seed": (scenario.random_seed if ab.seed < 0 else ab.seed) if ab.budget
+            else None, "deviations": deviation_table(load_machine(scenario.machine), twin_machine(scenario))}
 
 
 def initial_heights(scenario: Scenario, machine) -> np.ndarray:

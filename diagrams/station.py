@@ -35,9 +35,8 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import MatrixGain, ZeroOrderHold
 
 from analysis import kinematics
-from analysis.machine import load_machine
 from diagrams.hardware_station import MakeHardwareStation
-from diagrams.scenario import Scenario, default_scenario, initial_heights
+from diagrams.scenario import Scenario, default_scenario, initial_heights, twin_machine
 from systems import plant as plant_builder
 from systems.kinematic_machine import KinematicMachine
 from systems.lasers import LegsHistory, OptoNcdtLasers
@@ -170,7 +169,7 @@ def MakeStation(scenario: Scenario = None, hardware: bool = False, plant: str = 
     plant = scenario.plant if plant is None else plant
     if plant not in PLANTS:
         raise ValueError(f"plant {plant!r}: use one of {', '.join(PLANTS)}")
-    machine = load_machine(scenario.machine)
+    machine = twin_machine(scenario)  # as built: the controller keeps scenario.machine (diagrams/job.py)
     if scenario.time_step <= 0:
         raise ValueError(f"time_step = {scenario.time_step!r} must be > 0 s")
     builder = DiagramBuilder()

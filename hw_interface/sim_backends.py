@@ -76,6 +76,7 @@ class SimulatedMachine:
     """The kinematic model of the machine behind the emulators (see the module docstring)."""
 
     def __init__(self, scenario, *, clock=None, initial_heights=None, max_tip_speed: float = 0.0):
+        from analysis.as_built import true_machine
         from analysis.machine import load_machine
         from systems.kinematic_machine import FastForward
         from systems.lasers import OptoNcdtLasers
@@ -84,7 +85,8 @@ class SimulatedMachine:
         from systems.probe import TouchTriggerProbe
 
         self.scenario = sc = scenario
-        self.machine = m = load_machine(sc.machine)
+        # the machine as built (scenario.as_built): what the emulated devices physically are
+        self.machine = m = true_machine(load_machine(sc.machine), sc.as_built, sc.random_seed)
         self._t0 = time.monotonic()
         self.clock = clock if clock is not None else (lambda: time.monotonic() - self._t0)
         if initial_heights is not None:
@@ -377,7 +379,8 @@ def split_faults(spec) -> dict[str, dict]:
 
 
 def start_emulators(scenario, *, backed_by_sim: bool = True, faults=None, transport: str = "pty",
-                    zaber_baudrate: float | None = 9600, max_tip_speed: float = 0.0) -> EmulatorSet:
+                    zaber_baudrate: float | None = 9600, max_tip_speed: float = 0.0,
+                    homed: bool = False) -> EmulatorSet:
     """Start the Zaber chain, three optoNCDT sensors and the probe line for ``scenario``.
 
     ``backed_by_sim``: the emulators share one ``SimulatedMachine`` (see the module
@@ -386,7 +389,10 @@ def start_emulators(scenario, *, backed_by_sim: bool = True, faults=None, transp
     are configured with the scenario's speed and acceleration and the lasers with the
     machine's measuring range. The set's ``truth`` is the ``SimulatedMachine`` (None
     with ideal backends): pass it to a hardware station built in this process (its
-    ``sim.`` ports).
+    ``sim.`` ports). ``homed``: False (default) powers the stages up as real T-LSR300A do
+    (not homed, each reporting the maximum range while its carriage is at the scenario's
+    initial height; ``hw_interface.zaber.emulator``); True: homed earlier in this power
+    cycle (reported = physical position).
     """
     from analysis import kinematics
     from analysis.machine import load_machine
@@ -412,7 +418,8 @@ def start_emulators(scenario, *, backed_by_sim: bool = True, faults=None, transp
         zaber = ZaberEmulator(stage_b, transport=transport, faults=parts["zaber"] or None,
                               travel_m=float(st.z_max - st.z_min), max_speed_m_s=float(st.max_speed),
                               speed_m_s=float(speed), accel_m_s2=float(accel),
-                              initial_positions_m=(z0 - st.z_min).tolist(), baudrate=zaber_baudrate).start()
+                              initial_positions_m=(z0 - st.z_min).tolist(), baudrate=zaber_baudrate,
+                              homed=homed).start()
         started.append(zaber)
         # Values leave in chunks every 8 ms (6 samples at 750 Hz) and the relay is polled every 2 ms:
         # the emulators share the GIL with the station, so fewer wake-ups keep the simulator on time.

@@ -22,8 +22,7 @@ def _perturbed(seed):
 
 def test_noise_free_data_recover_the_truth():
     p_true = _perturbed(1)
-    data = I.synthesize(I.unpack(NOM, p_true), 25, seed=3, sigma_tip=1e-12, sigma_laser=1e-12,
-                        offsets=p_true[18:21])
+    data = I.synthesize(I.unpack(NOM, p_true), 25, seed=3, sigma_tip=1e-12, sigma_laser=1e-12)
     res = I.calibrate(NOM, data, sigma_tip=1e-9, sigma_laser=1e-9)
     free = res.sigma > 0
     assert np.abs(res.params - p_true)[free].max() < 1e-9
@@ -36,7 +35,7 @@ def test_normalised_errors_are_standard_normal_over_repeated_calibrations():
     true = I.unpack(NOM, p_true)
     z = []
     for seed in range(25):
-        data = I.synthesize(true, 30, seed=100 + seed, sigma_tip=2e-6, sigma_laser=20e-6, offsets=p_true[18:21])
+        data = I.synthesize(true, 30, seed=100 + seed, sigma_tip=2e-6, sigma_laser=20e-6)
         res = I.calibrate(NOM, data, sigma_tip=2e-6, sigma_laser=20e-6)
         free = res.sigma > 0
         z.append((res.params - p_true)[free] / res.sigma[free])

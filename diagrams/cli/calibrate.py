@@ -45,7 +45,7 @@ def run(args) -> int:
             p_true[k] += rng.uniform(-half, half)
         truth = p_true
         data = I.synthesize(I.unpack(nominal, p_true), args.simulate, seed=args.seed + 1,
-                            sigma_tip=st, sigma_laser=sl, offsets=p_true[18:21])
+                            sigma_tip=st, sigma_laser=sl)
     else:
         a = read_columns(args.data, COLS) * 1e-3
         data = I.CalibrationData(stage=a[:, 0:3], laser=a[:, 3:6], tip=a[:, 6:9])
@@ -65,7 +65,7 @@ def run(args) -> int:
         "poses": len(data.tip), "fixed": res.fixed, "condition_number": res.condition_number,
         "residual_rms_tip_um": res.residual_rms_tip * 1e6, "residual_rms_rigidity_um": res.residual_rms_angle * 1e6,
         "stage_offsets_mm": (res.params[18:21] * 1e3).tolist(),
-        "note": "pivot height = stage reading + stage offset; the offsets are not part of the machine YAML",
+        "note": "pivot height = stage reading + stage offset (pivot_lines[i].o in calibrated_machine.yaml)",
         "parameters": {n: {"identified": float(v), "std_uncertainty": float(s)}
                        for n, v, s in zip(I.PARAM_NAMES, res.params, res.sigma)},
     }

@@ -60,19 +60,22 @@ def unit_of(name: str) -> str:
 class AsBuiltSpec:
     """How the twin's geometry deviates from its preset (the ``as_built`` scenario section).
 
+    ``preset``: the machine the deviations apply to ("" = the scenario's ``machine``;
+    set it when the controller runs a calibrated preset of the same twin);
     ``budget``: a budget name or YAML file to draw deviations from ("" = none);
     ``seed``: seed of the draw (-1 = the scenario's random_seed); ``deviations``:
     parameter name -> deviation added on top of the draw [m, rad, -] (names:
     ``analysis.identification.PARAM_NAMES``).
     """
 
+    preset: str = ""
     budget: str = ""
     seed: int = -1
     deviations: dict[str, float] = field(default_factory=dict)
 
     @property
     def active(self) -> bool:
-        return bool(self.budget) or any(v != 0 for v in self.deviations.values())
+        return bool(self.budget) or bool(self.preset) or any(v != 0 for v in self.deviations.values())
 
 
 def _param_index(prefix: str) -> list[int]:
@@ -143,7 +146,7 @@ def true_machine(nominal: Machine, spec: AsBuiltSpec, default_seed: int) -> Mach
         dev = dev + draw_deviations(spec.budget, default_seed if spec.seed < 0 else spec.seed)
     m = apply(nominal, dev)
     label = f"budget {spec.budget}, seed {default_seed if spec.seed < 0 else spec.seed}" if spec.budget else "given"
-    m.name = f"{nominal.name} (as built: {label})"
+    m.name = f"{nominal.name} as built ({label})"
     return m
 
 

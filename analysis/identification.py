@@ -65,6 +65,8 @@ class CalibrationResult:
     residual_rms_angle: float  # [m] (scaled cosine)
     fixed: list  # names held fixed (not identifiable with these data)
     names: tuple = tuple(PARAM_NAMES)
+    chi2: float = float("nan")  # sum of the squared whitened residuals at the solution
+    dof: int = 0  # residuals minus free parameters (artefact_calibration.chi2_test_value(chi2, dof))
 
 
 def pack(machine: Machine) -> np.ndarray:
@@ -105,8 +107,12 @@ def _residuals(p, base: Machine, data: CalibrationData, Winv, w_ang: float, scal
     return np.concatenate([r_tip.ravel(), (r_ang * scale * w_ang).ravel()])
 
 
+# Held at nominal by default: the pivot-line slopes (see ``calibrate``).
+DEFAULT_FIX = ("h_a", "h_b", "h_c", "n_a", "n_b", "n_c")
+
+
 def calibrate(nominal: Machine, data: CalibrationData, sigma_tip: float = 2e-6, sigma_laser: float = 20e-6,
-              fix=("h_a", "h_b", "h_c", "n_a", "n_b", "n_c")) -> CalibrationResult:
+              fix=DEFAULT_FIX) -> CalibrationResult:
     """Identify the machine's parameters from calibration poses.
 
     ``sigma_tip``: standard uncertainty of the master CMM per axis [m];
@@ -157,7 +163,7 @@ def calibrate(nominal: Machine, data: CalibrationData, sigma_tip: float = 2e-6, 
         machine=unpack(nominal, p), params=p, sigma=sig, correlation=corr,
         condition_number=float(np.sqrt(ev.max() / max(ev.min(), 1e-300))),
         residual_rms_tip=float(np.sqrt(np.mean(r_tip**2))), residual_rms_angle=float(np.sqrt(np.mean(r_ang**2))),
-        fixed=list(fix))
+        fixed=list(fix), chi2=float(2 * sol.cost), dof=int(J.shape[0] - J.shape[1]))
 
 
 def synthesize(true_machine: Machine, n_poses: int, seed: int = 0, sigma_tip: float = 2e-6,

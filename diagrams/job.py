@@ -99,8 +99,8 @@ def task_error_model(scenario: Scenario, machine, n_average: int):
     left after qualification are common to all points of a run, the rest independent per point.
     Stage readings: per-move error, backlash (with ``job.backlash_compensation`` its residual,
     uniform +-1 microstep), microsteps. Legs: noise averaged over ``n_average`` samples, 14-bit
-    quantisation, Abbe error. Probe: pre-travel variation (uniform +-half of nominal plus
-    variation), repeatability.
+    quantisation, Abbe error. Probe: the pre-travel left after qualification (or all of it,
+    without one) and the qualification's uncertainty, common; the repeatability per point.
     """
     from analysis.task_uncertainty import TaskErrorModel
 
@@ -122,12 +122,20 @@ def task_error_model(scenario: Scenario, machine, n_average: int):
     if comp.on("laser_misalignment"):
         vl += (dev.lasers.abbe_offset * math.tan(dev.lasers.abbe_angle)) ** 2 / 3
     pre = comp.on("probe_pretravel")
+    # Pre-travel common to a run: after a qualification (job.effective_ball_radius) its mean is
+    # removed and what is left is the spread over directions, +-(p_max + variation) / 2, plus the
+    # qualification's own uncertainty; without one, the whole pre-travel (0..p_max + variation,
+    # one-sided) is an uncorrected bias, covered by +-(p_max + variation).
+    p_span = max(dev.probe.pretravel_xy, dev.probe.pretravel_z) + pr.pretravel_variation
+    qualified = scenario.job.effective_ball_radius > 0
+    half = (0.5 if qualified else 1.0) * p_span if pre else 0.0
+    u_q = scenario.job.effective_ball_radius_u if qualified else 0.0
     return TaskErrorModel(
         stage_scale=dev.motors.scale_error if comp.on("stage_positioning_error") else 0.0, z_min=float(st.z_min),
         stage_sigma=math.sqrt(vz), laser_linearity=float(las.linearity) if comp.on("laser_linearity") else 0.0,
         laser_sigma=math.sqrt(vl),
-        probe_halfwidth=0.5 * (max(dev.probe.pretravel_xy, dev.probe.pretravel_z) + pr.pretravel_variation) if pre
-        else 0.0, probe_sigma=0.5 * pr.repeatability_2sigma if pre else 0.0)
+        probe_halfwidth=math.sqrt(half**2 + 3 * u_q**2),  # same variance as uniform(+-half) + N(0, u_q)
+        probe_sigma=0.5 * pr.repeatability_2sigma if pre else 0.0)
 
 
 # --------------------------------------------------------------------------

@@ -408,6 +408,11 @@ def validate_scenario(scenario: Scenario) -> Scenario:
             _bad("as_built.budget", ab.budget, " ".join(str(exc).split()))
     if isinstance(ab.seed, bool) or not -1 <= ab.seed < MAX_SEED:
         _bad("as_built.seed", ab.seed, "must be an integer in [0, 2^63), or -1 for the scenario's random_seed")
+    if ab.preset:
+        try:
+            load_machine(ab.preset)
+        except (ValueError, FileNotFoundError) as exc:
+            _bad("as_built.preset", ab.preset, " ".join(str(exc).split()))
     if ab.active:
         try:
             twin_machine(sc)
@@ -538,7 +543,8 @@ def load_scenario(path=None, overrides=()) -> Scenario:
 
 def twin_machine(scenario: Scenario):
     """The machine the simulated plant, lasers and probe use: the preset as built (``as_built``)."""
-    return true_machine(load_machine(scenario.machine), scenario.as_built, scenario.random_seed)
+    base = scenario.as_built.preset or scenario.machine
+    return true_machine(load_machine(base), scenario.as_built, scenario.random_seed)
 
 
 def as_built_report(scenario: Scenario) -> dict:
@@ -548,10 +554,12 @@ def as_built_report(scenario: Scenario) -> dict:
     from analysis.as_built import deviation_table
 
     ab = scenario.as_built
-    return {"twin": "as built: the plant, lasers and probe use the deviated geometry; the IK planner, the "
-                    f"estimator and the controller use the preset {scenario.machine}",
+    base = ab.preset or scenario.machine
+    return {"twin": f"as built: the plant, lasers and probe use {base} moved by the deviations below; the IK "
+                    f"planner, the estimator and the controller use the preset {scenario.machine}",
             "budget": ab.budget or None, "seed": (scenario.random_seed if ab.seed < 0 else ab.seed) if ab.budget
-            else None, "deviations": deviation_table(load_machine(scenario.machine), twin_machine(scenario))}
+            else None, "deviations_from": base,
+            "deviations": deviation_table(load_machine(base), twin_machine(scenario))}
 
 
 def initial_heights(scenario: Scenario, machine) -> np.ndarray:

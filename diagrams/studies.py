@@ -95,3 +95,71 @@ def program_coverage(program_path, scenario_path, overrides, seeds, out, on_seed
     out.mkdir(parents=True, exist_ok=True)
     (out / "coverage.json").write_text(json.dumps(summary, indent=2, default=float))
     return summary
+
+
+def as_built_errors(scenario_path, overrides, seeds, out, budget: str = "table6", on_seed=None) -> dict:
+    """The twin as built, per seed: its point errors against the error model's prediction for ``budget``.
+
+    Each seed draws a new as-built machine from ``budget`` (``as_built.budget``) and new
+    device errors; the controller keeps the preset. Per seed: the RMS point error per
+    axis (measured ball centre minus the true one) and the fitted sphere's centre and
+    radius errors. The prediction is the analytical model of ``analysis/uncertainty.py``
+    for the same budget and the job's estimator at the true points (the ``microcmm
+    uncertainty`` figures). Pooled over the seeds: the RMS error per axis against the
+    predicted sigma (a ratio near 1 if the model is right) and the mean squared
+    Mahalanobis distance of the errors (3 if right). The points of one seed share its
+    machine, so they are strongly correlated: the seeds, not the points, are the samples.
+    Table 6 gives the laser reading +-50 um; the twin's lasers err by their datasheet
+    linearity (+-0.2 % FSO, 400 um worst case): the summary also gives the prediction
+    with the budget's ``r_i`` term at that bound.
+    """
+    import copy
+
+    from analysis import uncertainty as U
+    from analysis.budgets import load_budget
+    from diagrams.job import run_job
+    from diagrams.scenario import load_scenario
+
+    out = Path(out)
+    rows, errs, sig, sig_dev, d2 = [], [], [], [], []
+    for seed in seeds:
+        sc = load_scenario(scenario_path, overrides=list(overrides) + [f"as_built.budget={budget}",
+                                                                       f"random_seed={seed}"])
+        res = run_job(sc, out_dir=out / f"seed_{seed}")
+        from analysis.machine import load_machine
+
+        nominal = load_machine(sc.machine)
+        est = res.estimator if res.estimator in ("fused", "trilateration", "sequential") else "fused"
+        pred = U.analytical(nominal, budget, res.true, estimator=est)
+        # the same budget with its laser-reading term at the twin's laser linearity bound
+        b_dev = copy.deepcopy(load_budget(budget))
+        if sc.components.on("laser_linearity"):
+            for t in b_dev.terms:
+                if t.source == "r_i":
+                    t.value, t.values = max(float(t.value), float(nominal.laser.linearity)), []
+        pred_dev = U.analytical(nominal, b_dev, res.true, estimator=est)
+        e = np.asarray(res.errors, float)
+        errs.append(e)
+        sig.append(pred.sigma)
+        sig_dev.append(pred_dev.sigma)
+        d2.append(np.einsum("ni,nij,nj->n", e, np.linalg.inv(pred.cov), e))
+        row = dict(seed=seed, ok=bool(res.ok), points=int(len(e)),
+                   rms_error_um=(np.sqrt(np.mean(e**2, axis=0)) * 1e6).tolist(),
+                   predicted_sigma_um=(np.sqrt(np.mean(pred.sigma**2, axis=0)) * 1e6).tolist(),
+                   centre_error_um=((res.fit.centre - res.true_centre) * 1e6).tolist() if res.fit else None,
+                   radius_error_um=res.radius_error * 1e6 if res.fit else None)
+        rows.append(row)
+        if on_seed is not None:
+            on_seed(row, res)
+    e, s, sd, d2 = np.concatenate(errs), np.concatenate(sig), np.concatenate(sig_dev), np.concatenate(d2)
+    rms_e = np.sqrt(np.mean(e**2, axis=0))
+    summary = dict(budget=budget, seeds=rows, pooled=dict(
+        points=int(len(e)), rms_error_um=(rms_e * 1e6).tolist(),
+        predicted_sigma_um=(np.sqrt(np.mean(s**2, axis=0)) * 1e6).tolist(),
+        ratio=(rms_e / np.sqrt(np.mean(s**2, axis=0))).tolist(),
+        predicted_sigma_with_device_lasers_um=(np.sqrt(np.mean(sd**2, axis=0)) * 1e6).tolist(),
+        ratio_with_device_lasers=(rms_e / np.sqrt(np.mean(sd**2, axis=0))).tolist(),
+        mean_d2=float(np.mean(d2)), expected_mean_d2=3.0, inside_95=float(np.mean(d2 <= CHI2_3_95))))
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "as_built.json").write_text(json.dumps(summary, indent=2))
+    return summary

@@ -110,6 +110,9 @@ class JobSpec:
     # a probe qualification (``microcmm simulate --qualify``) gives the effective one,
     # the nominal radius less the mean pre-travel (ISO 10360-5 practice).
     effective_ball_radius: float = 0.0
+    # Standard uncertainty of that qualified radius [m] (the qualification fit's radius
+    # uncertainty); enters every result's task uncertainty as an error common to the run.
+    effective_ball_radius_u: float = 0.0
     max_sim_time: float = 0.0  # stop the simulation after this [s]; 0: estimated from the job
 
     def validate(self):
@@ -127,6 +130,8 @@ class JobSpec:
             bad("kind", "only 'sphere' jobs are implemented")
         if not 0.0 <= self.effective_ball_radius < 0.05:
             bad("effective_ball_radius", "must be 0 (nominal) or a radius in metres below 0.05 m")
+        if not 0.0 <= self.effective_ball_radius_u < 1e-3:
+            bad("effective_ball_radius_u", "must be a standard uncertainty in metres in [0, 1e-3)")
         if self.controller not in CONTROLLERS:
             bad("controller", f"must be one of {CONTROLLERS}")
         if self.transit_moves not in CONTROLLERS:

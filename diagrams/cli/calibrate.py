@@ -1,14 +1,26 @@
-"""``microcmm calibrate``: identify the machine's parameters from master-CMM poses (Ch. 6)."""
+"""``microcmm calibrate``: identify the machine's parameters from master-CMM poses (Ch. 6).
+
+Three sources of poses: ``--data CSV`` (a real calibration), ``--twin N`` (the
+simulated twin, as built, measured at N poses by a simulated master CMM through
+the executor: ``diagrams/calibration_run.py``), ``--simulate N`` (synthetic poses,
+no diagram: the identification study). Some poses are held out (``--holdout``)
+and the report states the residual on them with the nominal and the calibrated
+model against the random floor. The identified machine is written as a complete
+preset (``calibrated_machine.yaml``: every identified parameter, the stage
+offsets included) that runs wherever a preset runs (``--set machine=...``).
+"""
 import json
 from pathlib import Path
 
 import numpy as np
 
 from analysis import identification as I
+from analysis.as_built import unit_of
 from analysis.machine import dump_machine, load_machine
-from diagrams.csv_io import read_columns, write_table
+from diagrams.cli.common import UserError, add_scenario_args, float_arg, int_arg
+from diagrams.csv_io import write_table
 
-COLS = ["za_mm", "zb_mm", "zc_mm", "ra_mm", "rb_mm", "rc_mm", "x_mm", "y_mm", "z_mm"]
+UNITS = {"m": 1e3, "rad": np.degrees(1), "-": 1.0}
 
 
 def register(sub) -> None:
@@ -16,45 +28,94 @@ def register(sub) -> None:
                        description="Least-squares identification from poses at which the stage readings "
                        "(za_mm..), the laser readings (ra_mm..) and the tip measured by a master CMM (x_mm..) "
                        "were recorded. Writes report.json (parameters with standard uncertainties, "
-                       "correlations, residuals) and calibrated_machine.yaml. --simulate N runs the same on "
-                       "synthetic poses of a perturbed machine and reports how well the truth is recovered.")
-    p.add_argument("--preset", default="thesis_prototype", help="nominal machine (preset or YAML)")
+                       "correlations, residuals on held-out poses before and after), parameters.csv and "
+                       "calibrated_machine.yaml (a complete preset). --twin N measures N poses on the "
+                       "simulated twin as built (--set as_built.budget=..., default table6) with a simulated "
+                       "master CMM; --simulate N runs the identification on synthetic poses (no diagram).")
+    p.add_argument("--preset", default=None,
+                   help="nominal machine (preset or YAML); default: the scenario's machine (thesis_prototype)")
     src = p.add_mutually_exclusive_group(required=True)
-    src.add_argument("--data", help=f"CSV with columns {','.join(COLS)}")
-    src.add_argument("--simulate", type=int, metavar="N", help="synthesize N poses of a perturbed machine")
-    p.add_argument("--sigma-tip-um", type=float, default=2.0, help="master CMM standard uncertainty per axis [um]")
-    p.add_argument("--sigma-laser-um", type=float, default=20.0, help="laser reading standard uncertainty [um]")
+    src.add_argument("--data", help="CSV with columns za_mm,zb_mm,zc_mm,ra_mm,rb_mm,rc_mm,x_mm,y_mm,z_mm")
+    src.add_argument("--twin", type=int_arg(4, 1000), metavar="N",
+                     help="measure N poses on the simulated twin (as built) with a simulated master CMM")
+    src.add_argument("--simulate", type=int_arg(4, 100000), metavar="N",
+                     help="synthesize N poses of a machine drawn from the budget (no diagram)")
+    add_scenario_args(p)
+    p.add_argument("--budget", default="table6",
+                   help="budget the twin's (or the synthetic machine's) deviations are drawn from when the "
+                        "scenario has no as_built section (default table6, the prototype's)")
+    p.add_argument("--sigma-tip-um", type=float_arg(0, 1000, lo_open=True), default=2.0,
+                   help="master CMM standard uncertainty per axis [um] (default 2)")
+    p.add_argument("--sigma-laser-um", type=float_arg(0, 10000, lo_open=True), default=20.0,
+                   help="laser reading standard uncertainty [um] (default 20)")
+    p.add_argument("--holdout", type=float_arg(0, 0.5, hi_open=True), default=0.2,
+                   help="fraction of the poses held out of the fit to check it (default 0.2)")
     p.add_argument("--free-slopes", action="store_true", help="also identify the pivot-line slopes h_i, n_i")
-    p.add_argument("--seed", type=int, default=0, help="random seed for --simulate")
+    p.add_argument("--remeasure", action="store_true",
+                   help="with --twin: run the sphere job on the twin with the nominal and the calibrated preset")
+    p.add_argument("--plant", choices=("multibody", "kinematic"), default=None,
+                   help="machine model of the twin (default: the scenario's)")
+    p.add_argument("--seed", type=int, default=0, help="random seed of the poses and the master CMM's noise")
     p.add_argument("--out", default="out/calibrate", help="output directory")
     p.set_defaults(func=run)
 
 
+def _twin_scenario(args):
+    from diagrams.cli.common import scenario_from_args
+
+    sc = scenario_from_args(args)
+    if not sc.as_built.active:
+        from diagrams.scenario import load_scenario
+
+        sc = load_scenario(args.scenario, overrides=list(args.overrides) + [f"as_built.budget={args.budget}"])
+    return sc
+
+
 def run(args) -> int:
-    for name in ("sigma_tip_um", "sigma_laser_um"):
-        if getattr(args, name) <= 0:
-            raise ValueError(f"--{name.replace('_', '-')} = {getattr(args, name)} must be > 0")
-    nominal = load_machine(args.preset)
-    st, sl = args.sigma_tip_um * 1e-6, args.sigma_laser_um * 1e-6
-    truth = None
-    if args.simulate is not None:
-        rng = np.random.default_rng(args.seed)
-        p_true = I.pack(nominal)
-        for k, n in enumerate(I.PARAM_NAMES):  # Table 6 magnitudes as the unknown deviations
-            half = {"g": 50e-6, "m": 50e-6, "b": np.radians(0.05), "d": 110e-6, "o": 250e-6}.get(n[0], 0.0)
-            p_true[k] += rng.uniform(-half, half)
-        truth = p_true
-        data = I.synthesize(I.unpack(nominal, p_true), args.simulate, seed=args.seed + 1,
-                            sigma_tip=st, sigma_laser=sl)
-    else:
-        a = read_columns(args.data, COLS) * 1e-3
-        data = I.CalibrationData(stage=a[:, 0:3], laser=a[:, 3:6], tip=a[:, 6:9])
-    fix = () if args.free_slopes else ("h_a", "h_b", "h_c", "n_a", "n_b", "n_c")
-    res = I.calibrate(nominal, data, sigma_tip=st, sigma_laser=sl, fix=fix)
+    from diagrams import calibration_run as CR
+
     out = Path(args.out)
+    st, sl = args.sigma_tip_um * 1e-6, args.sigma_laser_um * 1e-6
+    truth, true_machine, sc = None, None, None
+    if args.twin is not None or args.remeasure:
+        if args.twin is None:
+            raise UserError("--remeasure needs --twin N (it re-measures the simulated twin)")
+        sc = _twin_scenario(args)
+        if args.preset:
+            raise UserError("--twin: the nominal machine is the scenario's (--set machine=...), not --preset")
+    nominal = load_machine(args.preset or (sc.machine if sc is not None else "thesis_prototype"))
+    if args.simulate is not None:
+        from analysis.as_built import apply, draw_deviations
+
+        true_machine = apply(nominal, draw_deviations(args.budget, args.seed))
+        data = I.synthesize(true_machine, args.simulate, seed=args.seed + 1, sigma_tip=st, sigma_laser=sl)
+    elif args.twin is not None:
+        from diagrams.scenario import twin_machine
+
+        true_machine = twin_machine(sc)
+        tips = CR.calibration_poses(nominal, args.twin, seed=args.seed)
+        print(f"measuring {args.twin} poses on the twin ({true_machine.name}); master CMM sigma "
+              f"{args.sigma_tip_um:g} um -> {out / 'poses.csv'}", flush=True)
+        try:
+            data = CR.measure_master_cmm(sc, tips, out, sigma_master=st, seed=args.seed, plant=args.plant,
+                                         progress=lambda i, n: print(f"  pose {i}/{n}", flush=True))
+        except ValueError as exc:
+            raise UserError(str(exc)) from None
+    else:
+        try:
+            data = CR.load_poses(args.data, nominal)
+        except (ValueError, FileNotFoundError) as exc:
+            raise UserError(str(exc)) from None
+    if true_machine is not None:
+        truth = I.pack(true_machine)
+    fix = () if args.free_slopes else I.DEFAULT_FIX
+    try:
+        res, check = CR.calibrate_and_check(nominal, data, sigma_tip=st, sigma_laser=sl, holdout=args.holdout,
+                                            fix=fix, true=true_machine, budget=args.budget)
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
     out.mkdir(parents=True, exist_ok=True)
-    units = ["m" if not n.startswith(("h_", "n_", "beta")) else ("rad" if n.startswith("beta") else "-")
-             for n in I.PARAM_NAMES]
+    units = [unit_of(n) for n in I.PARAM_NAMES]
     table = {"parameter": list(I.PARAM_NAMES), "unit": units, "nominal": I.pack(nominal).tolist(),
              "identified": res.params.tolist(), "std_uncertainty": res.sigma.tolist()}
     if truth is not None:
@@ -66,6 +127,7 @@ def run(args) -> int:
         "residual_rms_tip_um": res.residual_rms_tip * 1e6, "residual_rms_rigidity_um": res.residual_rms_angle * 1e6,
         "stage_offsets_mm": (res.params[18:21] * 1e3).tolist(),
         "note": "pivot height = stage reading + stage offset (pivot_lines[i].o in calibrated_machine.yaml)",
+        "check": check,
         "parameters": {n: {"identified": float(v), "std_uncertainty": float(s)}
                        for n, v, s in zip(I.PARAM_NAMES, res.params, res.sigma)},
     }
@@ -74,12 +136,21 @@ def run(args) -> int:
         z = (res.params - truth)[free] / res.sigma[free]
         report["recovery"] = {"max_abs_normalised_error": float(np.abs(z).max()),
                               "rms_normalised_error": float(np.sqrt(np.mean(z**2)))}
-    (out / "report.json").write_text(json.dumps(report, indent=2))
     res.machine.name = f"{nominal.name}_calibrated"
-    res.machine.description = f"{nominal.name} identified from {len(data.tip)} poses (microcmm calibrate)"
-    (out / "calibrated_machine.yaml").write_text(dump_machine(res.machine))
-    print(f"{len(data.tip)} poses: tip residual {report['residual_rms_tip_um']:.2f} um rms, "
-          f"rigidity residual {report['residual_rms_rigidity_um']:.2f} um rms, condition {res.condition_number:.0f}")
+    res.machine.description = f"{nominal.name} identified from {check['poses_fitted']} poses (microcmm calibrate)"
+    preset = out / "calibrated_machine.yaml"
+    preset.write_text(dump_machine(res.machine))
+    print(f"{len(data.tip)} poses ({check['poses_fitted']} fitted): tip residual "
+          f"{report['residual_rms_tip_um']:.2f} um rms, rigidity {report['residual_rms_rigidity_um']:.2f} um rms, "
+          f"condition {res.condition_number:.0f}")
+    r = check["residual_rms_um"]
+    line = (f"{check['evaluated_on']}: rms residual per axis {r['nominal_model']:.1f} um with the nominal model, "
+            f"{r['calibrated_model']:.1f} um calibrated; random floor {r['random_floor']:.1f} um")
+    if "true_geometry" in r:
+        line += f"; the true geometry leaves {r['true_geometry']:.1f} um (noise and the device errors no geometric parameter absorbs)"
+    print(line)
+    for w in check["warnings"]:
+        print(f"warning: {w}")
     for n, v, s in zip(I.PARAM_NAMES, res.params, res.sigma):
         if s > 0:
             scale, unit = (np.degrees(1), "deg") if n.startswith("beta") else (1e3, "mm")
@@ -87,5 +158,12 @@ def run(args) -> int:
     if truth is not None:
         print(f"recovery: worst |error|/sigma = {report['recovery']['max_abs_normalised_error']:.2f}, "
               f"rms {report['recovery']['rms_normalised_error']:.2f}")
-    print(f"-> {out}/report.json, parameters.csv, calibrated_machine.yaml")
+    if args.remeasure:
+        report["remeasure"] = CR.remeasure_sphere(sc, preset, out, plant=args.plant)
+        for k, v in report["remeasure"].items():
+            print(f"sphere job, {k} preset: centre error {np.round(v['centre_error_um'], 1).tolist()} um, "
+                  f"radius error {v['radius_error_um']:.2f} um, point errors rms {v['point_rms_um']:.1f} um")
+    (out / "report.json").write_text(json.dumps(report, indent=2))
+    print(f"-> {out}/report.json, parameters.csv, calibrated_machine.yaml"
+          + (", poses.csv" if args.twin is not None else ""))
     return 0

@@ -43,6 +43,9 @@ def register(sub) -> None:
     p.add_argument("--seeds", type=int, default=0, metavar="N",
                    help="repeat the job with N consecutive random seeds and report the pooled 95 %% coverage "
                    "of the predicted error ellipsoids (into --out/seed_<k>/, summary --out/seeds.json)")
+    p.add_argument("--as-built", metavar="BUDGET", default=None,
+                   help="with --seeds: each seed a new twin as built from BUDGET (table6, table7_design); "
+                   "report its point errors against the error model's prediction (--out/as_built.json)")
     p.add_argument("--qualify", action="store_true",
                    help="probe qualification: measure the scenario's sphere as a reference of known radius and "
                    "report the effective stylus ball radius (--out/qualification.json)")
@@ -67,7 +70,11 @@ def run(args) -> int:
     if args.seeds:
         if args.seeds < 1:
             raise ValueError(f"--seeds {args.seeds}: give at least 1")
+        if args.as_built:
+            return _run_as_built(args, overrides, scenario.random_seed)
         return _run_seeds(args, overrides, scenario.random_seed)
+    if args.as_built:
+        raise ValueError("--as-built needs --seeds N (one twin per seed); for one run use --set as_built.budget=...")
     t0 = time.perf_counter()
     last = {"n": -1}
 
@@ -101,12 +108,39 @@ def _write_qualification(res, scenario) -> None:
 
     r_eff = qualified_ball_radius(res)
     nominal = load_machine(scenario.machine).probe.stylus_ball_radius
-    q = dict(effective_ball_radius_m=r_eff, nominal_ball_radius_m=nominal, shift_um=(r_eff - nominal) * 1e6,
-             reference_radius_m=res.true_radius, points=res.n_points, form_error_um=res.fit.form_error * 1e6,
-             random_seed=scenario.random_seed, use=f"--set job.effective_ball_radius={r_eff:.9g}")
+    u = float(res.fit.sigma_radius)  # the fit's radius uncertainty: the qualification's own
+    q = dict(effective_ball_radius_m=r_eff, effective_ball_radius_u_m=u, nominal_ball_radius_m=nominal,
+             shift_um=(r_eff - nominal) * 1e6, reference_radius_m=res.true_radius, points=res.n_points,
+             form_error_um=res.fit.form_error * 1e6, random_seed=scenario.random_seed,
+             use=f"--set job.effective_ball_radius={r_eff:.9g} --set job.effective_ball_radius_u={u:.3g}")
     (res.out_dir / "qualification.json").write_text(json.dumps(q, indent=2))
-    print(f"probe qualification: effective ball radius {r_eff * 1e3:.6f} mm (nominal {nominal * 1e3:.6f} mm, "
+    print(f"probe qualification: effective ball radius {r_eff * 1e3:.6f} mm +- {u * 1e6:.3f} um "
+          f"(nominal {nominal * 1e3:.6f} mm, "
           f"{q['shift_um']:+.3f} um: the mean pre-travel along the normals); measure with {q['use']}")
+
+
+def _run_as_built(args, overrides, seed0: int) -> int:
+    from pathlib import Path
+
+    from diagrams.studies import as_built_errors
+
+    print(f"{'seed':>6} {'rms error x, y, z um':>24} {'centre error um':>24} {'radius err um':>14}")
+
+    def on_seed(row, res):
+        e, c = row["rms_error_um"], row["centre_error_um"] or [float("nan")] * 3
+        print(f"{row['seed']:6d} {e[0]:8.1f}{e[1]:8.1f}{e[2]:8.1f} {c[0]:8.1f}{c[1]:8.1f}{c[2]:8.1f} "
+              f"{row['radius_error_um'] or float('nan'):14.2f}" + ("" if res.ok else f"  FAULT: {res.fault}"),
+              flush=True)
+
+    s = as_built_errors(args.scenario, overrides, range(seed0, seed0 + args.seeds), args.out, budget=args.as_built,
+                        on_seed=on_seed)
+    p = s["pooled"]
+    f = lambda v: ", ".join(f"{x:.1f}" for x in v)  # noqa: E731
+    print(f"pooled over {len(s['seeds'])} twins: rms point error ({f(p['rms_error_um'])}) um; the error model "
+          f"for {args.as_built} predicts ({f(p['predicted_sigma_um'])}) um, ({f(p['predicted_sigma_with_device_lasers_um'])}) "
+          f"um with the twin's laser linearity; mean d2 {p['mean_d2']:.1f} (3 if right); "
+          f"summary in {Path(args.out) / 'as_built.json'}")
+    return 0 if all(r["ok"] for r in s["seeds"]) else 1
 
 
 def _run_seeds(args, overrides, seed0: int) -> int:

@@ -283,3 +283,65 @@ def remeasure_sphere(scenario, preset_path, out_dir, plant: str | None = None) -
             radius_error_um=res.radius_error * 1e6 if res.fit else None,
             point_rms_um=float(np.sqrt(np.mean(np.sum(res.errors**2, axis=1)))) * 1e6 if res.n_points else None)
     return rows
+
+
+# --------------------------------------------------------------------------
+# Artefact calibration on the twin (no master CMM: analysis/artefact_calibration.py)
+# --------------------------------------------------------------------------
+def artefact_design(nominal: Machine, artefact, n_placements: int, sigma_laser: float = 20e-6):
+    """``n_placements`` D-optimal placements (n, 6) of ``artefact`` among the candidates, and the design summary."""
+    from analysis import artefact_calibration as AC
+
+    cand = AC.candidate_placements(nominal, artefact)
+    info, basis = AC.placement_information(nominal, artefact, cand, sigma_laser=sigma_laser)
+    idx, _ = AC.d_optimal_design(info, n_placements)
+    return cand[idx], AC.design_summary(nominal, info[idx], basis)
+
+
+def measure_artefact(scenario, artefact, placements, out_dir, plant: str | None = None, progress=None,
+                     directions=None):
+    """Probe every ball of ``artefact`` at each placement (rotation vector, translation) on the twin.
+
+    One job diagram per placement: the scenario's workpieces are that placement's balls
+    (spheres at their true centres), the executor probes the nominal points
+    (``artefact_calibration.nominal_points``) with PtMeas, each point written to
+    ``out_dir/placement_<k>/points.csv`` as measured (its raw stage and laser readings
+    included); ``directions``: contact directions per ball (``probe_directions``; default the
+    pole and rings at 45 and 90 deg, 9 points). Returns the ``ArtefactData`` (raw readings, placement and ball per point);
+    a placement that does not finish ends the run with a ValueError naming it.
+    """
+    from analysis import artefact_calibration as AC
+    from diagrams.job import JobRun, build_job_diagram, estimate_duration
+    from diagrams.scenario import Workpiece, validate_scenario
+
+    nominal = load_machine(scenario.machine)
+    placements = np.atleast_2d(np.asarray(placements, float))
+    tips, pl, ball, u = AC.nominal_points(nominal, artefact, placements, directions)
+    centres = AC.ball_centres(artefact, placements)
+    stage, laser, pls, balls = [], [], [], []
+    out = Path(out_dir)
+    for k in range(len(placements)):
+        wps = [Workpiece(name=f"ball_{b + 1}", kind="sphere", position=[float(v) for v in centres[k, b]],
+                         radius=float(artefact.radii[b])) for b in range(len(artefact.radii))]
+        sc = validate_scenario(dataclasses.replace(scenario, workpieces=wps))
+        sel = np.flatnonzero(pl == k)
+        cmds = [C.PtMeas(id=i + 1, nominal=tuple(float(v) for v in tips[j]), direction=tuple(float(-v) for v in u[j]))
+                for i, j in enumerate(sel)]
+        folder = out / f"placement_{k + 1}"
+        folder.mkdir(parents=True, exist_ok=True)
+        parts = build_job_diagram(sc, folder, plant=plant, commands=cmds)
+        run = JobRun(parts)
+        status = run.run(estimate_duration(sc.job, len(cmds)), chunk=0.5)
+        points = list(parts.controller.state(run.cctx).points)
+        if not status.done:
+            raise ValueError(f"artefact placement {k + 1}: {status.fault or status.mode}; {len(points)} of "
+                             f"{len(cmds)} points measured, on disk in {folder}")
+        for p, j in zip(points, sel):
+            stage.append(p.z_reported)
+            laser.append(p.laser)
+            pls.append(k)
+            balls.append(int(ball[j]))
+        if progress is not None:
+            progress(k + 1, len(placements))
+    return AC.ArtefactData(artefact, np.array(stage), np.array(laser), np.array(pls), np.array(balls),
+                           placements_guess=placements)

@@ -93,3 +93,35 @@ def test_master_cmm_on_the_twin_recovers_the_as_built_machine(tmp_path):
     free = res.sigma > 0
     z = (res.params - I.pack(true))[free] / res.sigma[free]
     assert np.abs(z).max() < 4.5
+
+
+def test_artefact_calibration_command_recovers_the_machine_without_a_master(tmp_path, capsys):
+    assert main(["calibrate", "--artefact", "ball_plate", "--simulate", "6", "--seed", "2",
+                 "--out", str(tmp_path)]) == 0
+    rep = json.loads((tmp_path / "report.json").read_text())
+    r = rep["recovery"]
+    assert r["rms_before"] > 50e-6 and r["rms_after"] < 2 * r["predicted_rms_after"]
+    assert rep["identifiability"]["null_directions"] >= 3  # the frame's translation at least
+    load_machine(tmp_path / "calibrated_machine.yaml")
+
+
+def test_artefact_probed_on_the_twin_lies_on_the_true_balls(tmp_path):
+    """The executor's points on an as-built twin: their raw readings put the tip on the true sphere."""
+    from analysis import artefact_calibration as AC
+    from analysis import kinematics as K
+    from diagrams.scenario import load_scenario, twin_machine
+
+    sc = load_scenario(None, overrides=["components.ideal=true", "plant=kinematic",
+                                        "as_built.deviations={o_b: 2.0e-4, d_a: -1.0e-4}"])
+    true = twin_machine(sc)
+    art = AC.ball_bar(length=0.06)
+    placement = np.array([[0.0, 0.0, 0.0, *NOM.envelope_centre]])
+    data = CR.measure_artefact(sc, art, placement, tmp_path, directions=AC.probe_directions(rings=((90.0, 4),)))
+    assert len(data.stage) == 2 * 5 and (tmp_path / "placement_1" / "points.csv").exists()
+    tip = K.trilaterate(K.pivot_points(true, data.stage), data.laser + true.d[None])[0]
+    centres = AC.ball_centres(art, placement)[0][data.ball]
+    gap = np.linalg.norm(tip - centres, axis=1) - (art.radii[data.ball] + NOM.probe.stylus_ball_radius)
+    assert np.abs(gap).max() < 1e-6  # on the true ball (ideal devices: no pre-travel, no noise)
+    nominal_tip = K.trilaterate(K.pivot_points(NOM, data.stage), data.laser + NOM.d[None])[0]
+    gap_nom = np.linalg.norm(nominal_tip - centres, axis=1) - (art.radii[data.ball] + NOM.probe.stylus_ball_radius)
+    assert np.abs(gap_nom).max() > 20e-6  # the nominal model does not see it there: what calibration fixes

@@ -13,6 +13,8 @@ PROVIDERS = [
     ("kinematics", "analysis.kinematics_bench", "benchmarks", True),
     ("uncertainty", "analysis.uncertainty", "benchmarks", False),
     ("fits", "analysis.fits_batch", "benchmarks", False),
+    ("virtual_cmm", "analysis.virtual_cmm", "benchmarks", False),
+    ("artefact_calibration", "analysis.artefact_calibration", "benchmarks", False),
     ("station", "diagrams.benchmarks", "station_benchmarks", False),
     ("job", "diagrams.benchmarks", "job_benchmarks", False),
     ("program", "diagrams.benchmarks", "program_benchmarks", False),

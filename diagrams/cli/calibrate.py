@@ -51,6 +51,9 @@ def register(sub) -> None:
     p.add_argument("--holdout", type=float_arg(0, 0.5, hi_open=True), default=0.2,
                    help="fraction of the poses held out of the fit to check it (default 0.2)")
     p.add_argument("--free-slopes", action="store_true", help="also identify the pivot-line slopes h_i, n_i")
+    p.add_argument("--artefact", choices=("ball_plate", "ball_bar"), default=None,
+                   help="artefact calibration without a master CMM: with --twin N, probe the artefact at N "
+                        "D-optimal placements on the twin; with --simulate N, synthetic readings at N placements")
     p.add_argument("--remeasure", action="store_true",
                    help="with --twin: run the sphere job on the twin with the nominal and the calibrated preset")
     p.add_argument("--plant", choices=("multibody", "kinematic"), default=None,
@@ -71,8 +74,70 @@ def _twin_scenario(args):
     return sc
 
 
+def _run_artefact(args) -> int:
+    """--artefact: identify from the artefact's known geometry alone; report identifiability and recovery."""
+    from analysis import artefact_calibration as AC
+    from diagrams import calibration_run as CR
+
+    if args.data:
+        raise UserError("--artefact reads its points from the twin (--twin N) or synthesizes them (--simulate N); "
+                        "a CSV of artefact points is not supported yet")
+    out = Path(args.out)
+    sl = args.sigma_laser_um * 1e-6
+    art = AC.ball_plate() if args.artefact == "ball_plate" else AC.ball_bar()
+    n = args.twin if args.twin is not None else args.simulate
+    if args.twin is not None:
+        sc = _twin_scenario(args)
+        from diagrams.scenario import twin_machine
+
+        nominal, true = load_machine(sc.machine), twin_machine(sc)
+    else:
+        from analysis.as_built import apply, draw_deviations
+
+        nominal = load_machine(args.preset or "thesis_prototype")
+        true = apply(nominal, draw_deviations(args.budget, args.seed))
+    placements, design = CR.artefact_design(nominal, art, n, sigma_laser=sl)
+    print(f"{art.name}: {n} D-optimal placements (log det {design.log_det:.2f}, condition {design.condition_number:.0f}, "
+          f"predicted tip sigma {design.rms_tip_sigma * 1e6:.1f} um)", flush=True)
+    if args.twin is not None:
+        try:
+            data = CR.measure_artefact(sc, art, placements, out, plant=args.plant,
+                                       progress=lambda i, k: print(f"  placement {i}/{k}", flush=True))
+        except ValueError as exc:
+            raise UserError(str(exc)) from None
+    else:
+        data = AC.synthesize(true, art, placements, seed=args.seed + 1, sigma_laser=sl)
+    fix = () if args.free_slopes else AC.SLOPES
+    try:
+        res = AC.calibrate_artefact(nominal, data, sigma_laser=sl, fix=fix)
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
+    out.mkdir(parents=True, exist_ok=True)
+    report = AC.report(res, nominal)
+    report["recovery"] = AC.evaluate_recovery(nominal, true, res)
+    report["design"] = {"log_det": float(design.log_det), "condition_number": float(design.condition_number),
+                        "predicted_rms_tip_sigma_um": float(design.rms_tip_sigma * 1e6)}
+    res.machine.name = f"{nominal.name}_artefact_calibrated"
+    res.machine.description = f"{nominal.name} identified from {art.name} at {n} placements (microcmm calibrate)"
+    (out / "calibrated_machine.yaml").write_text(dump_machine(res.machine))
+    (out / "report.json").write_text(json.dumps(report, indent=2, default=float))
+    r = report["recovery"]
+    idt = report["identifiability"]
+    print(f"{res.n_points} points: {report['chi2_message']}")
+    print(f"identifiability: {idt['null_directions']} null and {idt['nearly_null_directions']} nearly null "
+          f"direction(s) (the frame's motion, held by the gauge {', '.join(report['gauge'])}); condition number "
+          f"{report['condition_number']:.0f} with the gauge ({idt['condition_number_identifiable']:.0f} without)")
+    print(f"tip error over the envelope (held-out poses, gauge frame): {r['rms_before'] * 1e6:.1f} um rms before, "
+          f"{r['rms_after'] * 1e6:.1f} um after; predicted from the covariance {r['predicted_rms_after'] * 1e6:.1f} um")
+    print(f"-> {out}/report.json, calibrated_machine.yaml")
+    return 0
+
+
 def run(args) -> int:
     from diagrams import calibration_run as CR
+
+    if args.artefact:
+        return _run_artefact(args)
 
     out = Path(args.out)
     st, sl = args.sigma_tip_um * 1e-6, args.sigma_laser_um * 1e-6

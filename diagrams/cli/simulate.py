@@ -124,22 +124,31 @@ def _run_as_built(args, overrides, seed0: int) -> int:
 
     from diagrams.studies import as_built_errors
 
-    print(f"{'seed':>6} {'rms error x, y, z um':>24} {'centre error um':>24} {'radius err um':>14}")
+    print(f"{'seed':>6} {'rms error x, y, z um':>24} {'centre error um':>24} {'radius err um':>14} "
+          f"{'same-twin chi2/dof':>19}")
 
     def on_seed(row, res):
-        e, c = row["rms_error_um"], row["centre_error_um"] or [float("nan")] * 3
+        if not row["ok"]:
+            print(f"{row['seed']:6d}  FAULT: {row['fault']}", flush=True)
+            return
+        e, c = row["rms_error_um"], row["centre_error_um"]
         print(f"{row['seed']:6d} {e[0]:8.1f}{e[1]:8.1f}{e[2]:8.1f} {c[0]:8.1f}{c[1]:8.1f}{c[2]:8.1f} "
-              f"{row['radius_error_um'] or float('nan'):14.2f}" + ("" if res.ok else f"  FAULT: {res.fault}"),
-              flush=True)
+              f"{row['radius_error_um']:14.2f} {row['same_twin_chi2_per_dof']:19.2f}", flush=True)
 
     s = as_built_errors(args.scenario, overrides, range(seed0, seed0 + args.seeds), args.out, budget=args.as_built,
                         on_seed=on_seed)
-    p = s["pooled"]
-    f = lambda v: ", ".join(f"{x:.1f}" for x in v)  # noqa: E731
-    print(f"pooled over {len(s['seeds'])} twins: rms point error ({f(p['rms_error_um'])}) um; the error model "
-          f"for {args.as_built} predicts ({f(p['predicted_sigma_um'])}) um, ({f(p['predicted_sigma_with_device_lasers_um'])}) "
-          f"um with the twin's laser linearity; mean d2 {p['mean_d2']:.1f} (3 if right); "
-          f"summary in {Path(args.out) / 'as_built.json'}")
+    p = s.get("pooled")
+    if p is None:
+        print("no twin finished its job")
+        return 1
+    f = lambda v: ", ".join(f"{x:.2f}" if abs(x) < 10 else f"{x:.1f}" for x in v)  # noqa: E731
+    print(f"pooled over {p['twins']} twins: rms point error ({f(p['rms_error_um'])}) um; the error model for "
+          f"{args.as_built} predicts ({f(p['predicted_sigma_um'])}) um, ({f(p['predicted_sigma_with_device_lasers_um'])}) "
+          f"um with the twin's laser linearity")
+    inside = ", ".join(f"{k} {100 * v:.0f} %" for k, v in p["virtual_cmm_inside_95"].items())
+    print(f"virtual CMM ({s['n_virtual']} machines): twins inside its 95 % intervals: {inside}; per-point spread "
+          f"diagram / virtual CMM ({f(p['virtual_cmm_spread_ratio_xyz'])}); same twin point by point: chi2/dof "
+          f"{p['same_twin_chi2_per_dof_mean']:.2f}; summary in {Path(args.out) / 'as_built.json'}")
     return 0 if all(r["ok"] for r in s["seeds"]) else 1
 
 

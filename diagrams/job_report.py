@@ -154,6 +154,27 @@ def plot_job(res: JobResult, path: Path):
     plt.close(fig)
 
 
+def camera_for(machine):
+    """(camera position, target) [m] framing the machine and its work envelope.
+
+    Target: the envelope centre; the camera in front, to the right of and above it, about
+    two envelope edges away: the envelope fills a third of the view, the workpieces and
+    the stylus are readable and the beams lead up towards the pivots (zoom out for them).
+    """
+    c = np.asarray(machine.envelope_centre, float)
+    s = float(machine.envelope_size)
+    return c + s * np.array([1.2, -1.8, 1.0]), c.copy()
+
+
+def frame_view(meshcat, machine):
+    """Meshcat's camera on the envelope centre and the ground grid off (the grid is at z = 0, the
+    pivots' height, with the machine hanging below it). Used by the replay and the panel."""
+    cam, target = camera_for(machine)
+    meshcat.SetProperty("/Grid", "visible", False)
+    meshcat.SetProperty("/Axes", "visible", False)
+    meshcat.SetCameraPose(cam, target)
+
+
 def write_replay(parts: JobParts, res: JobResult, path: Path, logs):
     """Self-contained Meshcat HTML replay: beams, pivots, probe ball, workpiece, points.
 
@@ -167,6 +188,7 @@ def write_replay(parts: JobParts, res: JobResult, path: Path, logs):
     g = parts.geometry
     times, tips, cars = logs
     meshcat = Meshcat()
+    frame_view(meshcat, machine)
     meshcat.SetObject("workpiece", Sphere(g.true_radius), Rgba(0.7, 0.7, 0.75, 0.6))
     meshcat.SetTransform("workpiece", RigidTransform(g.true_centre))
     meshcat.SetObject("tip", Sphere(machine.probe.stylus_ball_radius), Rgba(0.9, 0.2, 0.1, 1.0))

@@ -24,8 +24,11 @@ SUBCOMMAND_MODULES = [
     "diagrams.cli.emulate",
     "diagrams.cli.hw",
     "diagrams.cli.measure",
+    "diagrams.cli.campaign",
     "diagrams.cli.run",
+    "diagrams.cli.acceptance",
     "diagrams.cli.serve",
+    "diagrams.cli.panel",
     "diagrams.cli.reproduce",
     "diagrams.cli.bench",
 ]

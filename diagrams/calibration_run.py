@@ -7,7 +7,8 @@ measured the tip. ``measure_master_cmm`` does the same on the simulated twin:
 the executor (``systems/executor.py``) moves to each pose with a ``GoTo`` (the
 job diagram of ``diagrams/job.py`` with a command queue, no workpieces: the
 table is cleared for the master CMM), the machine rests ``settle`` s, then the
-row is taken: the estimator's window (raw stage readings, mean laser readings)
+row is taken: the estimator's window (its stage heights, backlash-compensated when
+the job compensates, and the mean laser readings)
 and the true tip (the station's ``sim.tip_position``) plus the master CMM's
 noise N(0, sigma_master) per axis. Each row is appended to ``poses.csv`` and
 synced as it is taken (the columns ``microcmm calibrate --data`` reads), so a
@@ -128,7 +129,10 @@ def measure_master_cmm(scenario, tips, out_dir, sigma_master: float = 2e-6, seed
         if not (est.n >= max(1, n_avg) and np.all(np.isfinite(est.laser))):
             raise ValueError(f"calibration pose {i + 1}: no laser window at rest ({est.n} samples)")
         master = np.asarray(true_port.Eval(sctx), float) + rng.normal(0.0, sigma_master, 3)
-        row = np.concatenate([est.z, est.laser, master]) * 1e3
+        # the pivot heights the estimator uses (backlash-compensated when the job compensates it),
+        # so that the calibrated model is the one the estimator then applies to the same heights
+        z = np.asarray(est.z_carriage if np.all(np.isfinite(est.z_carriage)) else est.z, float)
+        row = np.concatenate([z, est.laser, master]) * 1e3
         _append_row(csv, row)
         rows.append(row)
         if progress is not None:

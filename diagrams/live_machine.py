@@ -11,6 +11,15 @@ the estimator's estimate at rest, else the forward kinematics of the reported
 stage heights; the true tip). Clients (the I++ DME server, the panel) only
 ``put`` commands on the queue and wait for their ``CommandEvent`` records by id;
 ``add_listener(fn)`` calls ``fn(snapshot)`` on the simulator thread after each chunk.
+
+On the machine (``hardware=True``) the same job diagram is built with the hardware
+station (``diagrams/hardware_station.py``; device URLs from ``urls`` or
+``scenario.hardware``; ``truth``: the ``EmulatorSet.truth`` of sim-backed emulators,
+else None) and always runs at real-time rate. The devices are opened on the simulator
+thread before the first chunk through ``diagrams.hardware_job.HardwareSession`` (the
+executor holds the stages where they are); a hardware fault the controller did not turn
+into its FAULT within 0.5 s stops the stages; ``stop()`` sends Stop to every stage and
+closes the devices. ``Snapshot.hardware_fault`` names the device's cause.
 """
 from __future__ import annotations
 
@@ -39,23 +48,54 @@ class Snapshot:
     z_reported: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))  # stage readings [m]
     points: tuple = ()  # the executor's MeasuredPoint records
     n_events: int = 0
+    hardware_fault: str = ""  # hardware: the first device fault (device, port, cause), else ""
 
 
 class SimMachine:
-    """The job diagram on its own simulator thread; ``put`` commands, ``wait`` for their events."""
+    """The job diagram on its own simulator thread; ``put`` commands, ``wait`` for their events.
+
+    ``plant``: the simulated station's plant (None: the scenario's). ``hardware=True`` (or
+    ``plant="hardware"``): the hardware station instead, on the devices at ``urls`` (over
+    ``scenario.hardware``; a missing one is a ValueError naming it), ``truth`` the emulators'
+    ``EmulatorSet.truth`` or None, devices opened within ``open_timeout`` s; real time only.
+    ``events(cid)``: the executor's CommandEvents; ``parts``: the built JobParts.
+    """
 
     def __init__(self, scenario, plant: str | None = None, realtime: bool = True, chunk: float = 0.05,
-                 out_dir=None):
+                 out_dir=None, *, hardware: bool = False, urls: dict | None = None, truth=None,
+                 open_timeout: float = 5.0):
+        self.hardware = bool(hardware) or plant == "hardware"
+        if self.hardware:
+            import copy
+
+            from diagrams.hardware_station import hardware_urls
+
+            if not realtime:
+                raise ValueError("realtime=False: the machine (hardware=True) runs in real time only")
+            if urls:
+                scenario = copy.deepcopy(scenario)
+                scenario.hardware = {**(scenario.hardware or {}), **{k: v for k, v in urls.items() if v}}
+            hardware_urls(scenario)  # fail here, naming the missing device URL
+            plant = "hardware"
+        if not chunk > 0 or not math.isfinite(chunk):
+            raise ValueError(f"chunk = {chunk!r}: must be a positive number of seconds")
+        if not open_timeout > 0 or not math.isfinite(open_timeout):
+            raise ValueError(f"open_timeout = {open_timeout!r}: must be a positive number of seconds")
         self.scenario = scenario
         self.plant = plant
         self.realtime = bool(realtime)
         self.chunk = float(chunk)
         self.out_dir = out_dir
+        self.truth = truth
+        self.open_timeout = float(open_timeout)
+        self.session = None  # hardware: the HardwareSession (devices), once started
+        self.parts = None  # diagrams.job.JobParts, once built (read only: the simulator thread owns it)
         self.queue = C.CommandQueue()
         self.machine = None  # analysis.machine.Machine, set once built
         self.job = scenario.job
         self._snap = Snapshot()
         self._events: dict[int, C.CommandEvent] = {}
+        self._log: list[C.CommandEvent] = []  # every CommandEvent, in order
         self._in_flight: set[int] = set()
         self._cond = threading.Condition()
         self._wake = threading.Event()
@@ -76,6 +116,7 @@ class SimMachine:
         return self
 
     def stop(self, timeout: float = 10.0):
+        """End the simulator thread (on the machine: Stop sent to every stage, devices closed)."""
         self._stop.set()
         self._wake.set()
         if self._thread is not None:
@@ -107,6 +148,11 @@ class SimMachine:
                     return None
                 self._cond.wait(min(left, 0.1))
 
+    def events(self, cid: int | None = None) -> list:
+        """The executor's CommandEvents seen so far (of command ``cid``, or all), in order."""
+        with self._cond:
+            return [e for e in self._log if cid is None or e.id == cid]
+
     def snapshot(self) -> Snapshot:
         return self._snap
 
@@ -125,9 +171,21 @@ class SimMachine:
             from analysis import kinematics as K
             from diagrams.job import JobRun, build_job_diagram
 
-            parts = build_job_diagram(self.scenario, self.out_dir, plant=self.plant, queue=self.queue, commands=[])
+            parts = build_job_diagram(self.scenario, self.out_dir, plant=self.plant, queue=self.queue, commands=[],
+                                      truth=self.truth)
             self.machine = parts.machine
+            self.parts = parts
             run = JobRun(parts, realtime_rate=1.0 if self.realtime else None)
+            if self.hardware:
+                # lazy import: the hardware session lives beside the hardware job (diagrams/hardware_job.py)
+                from diagrams.hardware_job import HardwareNotStarted, HardwareSession
+
+                self.session = HardwareSession(parts, run, self.open_timeout)
+                try:
+                    self.session.open()
+                except HardwareNotStarted:
+                    self.session.close(ok=False)
+                    raise RuntimeError(f"the devices did not open: {self.session.cause}") from None
             run.sim.Initialize()
             ectx = parts.estimator.GetMyContextFromRoot(run.ctx)
             sctx = parts.station.GetMyContextFromRoot(run.ctx)
@@ -150,13 +208,17 @@ class SimMachine:
                     fk = K.forward(self.machine, z[None])
                     tip, estimated = np.array(fk.tip[0], float), False
                 true = np.array(true_port.Eval(sctx), float) if true_port is not None else np.full(3, np.nan)
+                hw_fault = ""
+                if self.session is not None and self.session.cause is not None:
+                    hw_fault = str(self.session.cause)
                 snap = Snapshot(t=run.ctx.get_time(), mode=s.mode.name, fault=s.fault,
                                 idle=s.mode.name == "IDLE" and s.cmd is None and not s.pending, tip=tip,
                                 tip_estimated=estimated, true_tip=true, z_reported=z, points=tuple(s.points),
-                                n_events=len(events))
+                                n_events=len(events), hardware_fault=hw_fault)
                 with self._cond:
                     for e in events[n_seen:]:
                         self._events[e.id] = e
+                        self._log.append(e)
                         if e.status in TERMINAL:
                             self._in_flight.discard(e.id)
                     n_seen = len(events)
@@ -172,14 +234,26 @@ class SimMachine:
 
             snap = take_snapshot()
             self._ready.set()
-            while not self._stop.is_set():
-                busy = bool(self._in_flight) or snap.mode not in ("IDLE", "FAULT") or self._wake.is_set()
-                if not self.realtime and not busy:
-                    self._wake.wait(0.02)
-                    continue
-                self._wake.clear()
-                run.sim.AdvanceTo(run.ctx.get_time() + self.chunk)
-                snap = take_snapshot()
+            status_port = parts.controller.GetOutputPort("status")
+            stopped_for_fault = False
+            try:
+                while not self._stop.is_set():
+                    busy = bool(self._in_flight) or snap.mode not in ("IDLE", "FAULT") or self._wake.is_set()
+                    if not self.realtime and not busy:
+                        self._wake.wait(0.02)
+                        continue
+                    self._wake.clear()
+                    run.sim.AdvanceTo(run.ctx.get_time() + self.chunk)
+                    if self.session is not None and self.session.check(run.ctx.get_time(),
+                                                                       status_port.Eval(run.cctx)) \
+                            and not stopped_for_fault:
+                        # a device fault the controller did not turn into FAULT: stop the stages
+                        self.session.hw.stop_all()
+                        stopped_for_fault = True
+                    snap = take_snapshot()
+            finally:
+                if self.session is not None:  # Stop to every stage (harmless when idle), devices closed
+                    self.session.close(ok=False)
         except BaseException as exc:  # report it to start() / the waiting clients
             self._error = exc
             self._ready.set()

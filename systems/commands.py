@@ -26,6 +26,12 @@ Commands
                   the workpieces it knows.
 ``SetProbingParams(**values)``  replace probing parameters of ``JobSpec`` (approach,
                   search, retract distances and speeds) for the commands after it.
+``SetMotionParams(**values)``  motion parameters of the commands after it
+                  (``MOTION_PARAMS``): ``transit_speed`` [m/s], the tip's speed along each
+                  transit and positioning move (every stage at its share of the move, so
+                  that they arrive together; no stage above its maximum: where the stages
+                  cannot go that fast the move is slower); 0 = every stage at its
+                  configured speed (the default).
 ``Stop``          stop the stages now, fail the running command and cancel the queue;
                   the executor is ready again once the stages are idle.
 ``Abort``         the same, and the executor stays in its fault state until ``ClearFault``.
@@ -49,6 +55,9 @@ from systems.controller_records import Records
 # Probing parameters SetProbingParams may change (fields of systems.job_spec.JobSpec).
 PROBING_PARAMS = ("approach_distance", "approach_overrun", "retract_distance", "approach_speed",
                   "touch_speed", "retract_speed", "touch_backoff", "touch_overrun", "n_average")
+
+# Motion parameters SetMotionParams may change (the executor's, not JobSpec's).
+MOTION_PARAMS = ("transit_speed",)
 
 QUEUED, RUNNING, DONE, FAILED = "queued", "running", "done", "failed"
 
@@ -82,6 +91,14 @@ class PtMeas(Command):
 @dataclass(frozen=True)
 class SetProbingParams(Command):
     values: tuple = ()  # ((name, value), ...) of PROBING_PARAMS
+
+    def as_dict(self) -> dict:
+        return dict(self.values)
+
+
+@dataclass(frozen=True)
+class SetMotionParams(Command):
+    values: tuple = ()  # ((name, value), ...) of MOTION_PARAMS
 
     def as_dict(self) -> dict:
         return dict(self.values)

@@ -1,5 +1,5 @@
 """The measurement executor: a CMM controller that takes commands (Home, GoTo, PtMeas,
-Stop, Abort, SetProbingParams, ClearFault; ``systems/commands.py``) and carries them
+Stop, Abort, SetProbingParams, SetMotionParams, ClearFault; ``systems/commands.py``) and carries them
 out with the movement algorithm (Ch. 5.3.1) and the measurement module (Ch. 5.3.2)
 of the thesis, as one explicit state machine.
 
@@ -30,7 +30,9 @@ TRANSIT   open-loop waypoint moves around the workpieces to the approach start
           (PtMeas) or the goal (GoTo, Home)
           (the planner per waypoint; ``job.transit_moves``: ``coordinated`` all
           stages together (default, for both strategies), ``sequential`` one
-          stage at a time). Waits: PLAN, MOVE.
+          stage at a time). With a ``transit_speed`` (SetMotionParams) every move
+          of TRANSIT and POSITION gets per-stage speed limits (motors.speed) that
+          move the tip along the move's chord at that speed. Waits: PLAN, MOVE.
 POSITION  the laser-corrected move to the approach start:
           ``sequential`` (5.3.1): IK -> move stage a alone -> average the lasers ->
           law of cosines between legs a and b (b stationary, z_b = its reading)
@@ -205,6 +207,7 @@ class ControllerState:
     positionings: Records = field(default_factory=Records)
     # commands
     job: JobSpec = None  # the probing and movement parameters in force (SetProbingParams replaces it)
+    transit_speed: float = 0.0  # SetMotionParams: tip speed of transit / positioning moves [m/s]; 0 = stages' own
     n_seen: int = 0  # commands taken from the input so far
     pending: tuple = ()  # queued commands, in order
     cmd: C.Command = None  # the command being carried out
@@ -407,9 +410,35 @@ class MeasurementExecutor(LeafSystem):
             self._wait(s, Wait.SAMPLES, t, s.job.sample_timeout)
 
     def _start_move(self, s: ControllerState, z, mask, t: float):
+        z0 = s.z_cmd
         self._command(s, z, mask)
+        timeout = s.job.move_timeout
+        if s.transit_speed > 0:  # transit and positioning moves (the only users of _start_move)
+            s.v_stage = self._stage_speeds(z0, s.z_cmd, s.transit_speed)
+            if np.any(s.v_stage > 0):  # a slow move gets its own duration on top of the timeout
+                timeout += float(np.max(np.abs(s.z_cmd - z0) / s.v_stage))
         s.move_mask = np.asarray(mask, bool).copy()
-        self._wait(s, Wait.MOVE, t, s.job.move_timeout)
+        self._wait(s, Wait.MOVE, t, timeout)
+
+    def _stage_speeds(self, z0, z1, tip_speed: float) -> np.ndarray:
+        """Per-stage speed limits [m/s] that move the tip from FK(z0) to FK(z1) at ``tip_speed`` along
+        the chord: every stage at its share (they arrive together), none above the stage maximum
+        (then all scaled down), at least one microstep per second."""
+        dz = np.abs(np.asarray(z1, float) - np.asarray(z0, float))
+        if not np.any(dz > 0):
+            return _NO_SPEED
+        tips = K.forward(self.machine, np.array([z0, z1], float)).tip
+        chord = float(np.linalg.norm(tips[1] - tips[0]))
+        st = self.machine.stage
+        if not (chord > 0 and math.isfinite(chord)):
+            return _NO_SPEED
+        v = dz * (tip_speed / chord)
+        vmax = float(np.max(v))
+        if vmax > st.max_speed:
+            v = v * (st.max_speed / vmax)
+        v = np.maximum(v, st.microstep)
+        v.flags.writeable = False
+        return v
 
     def _move_done(self, s: ControllerState, rep, status) -> bool:
         """Every stage of the move idle and at its command (within the microstep tolerance)."""
@@ -777,6 +806,20 @@ class MeasurementExecutor(LeafSystem):
                 self._end_command(s, t, C.FAILED, f"SetProbingParams refused: {e}")
                 return
             self._end_command(s, t, C.DONE)
+            return
+        if isinstance(c, C.SetMotionParams):
+            values = c.as_dict()
+            unknown = sorted(set(values) - set(C.MOTION_PARAMS))
+            v = values.get("transit_speed", s.transit_speed)
+            if unknown:
+                self._end_command(s, t, C.FAILED, f"SetMotionParams refused: unknown motion parameter(s) {unknown} "
+                                                  f"(known: {', '.join(C.MOTION_PARAMS)})")
+            elif not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                self._end_command(s, t, C.FAILED, f"SetMotionParams refused: transit_speed = {v!r} must be a finite "
+                                                  "speed >= 0 m/s (0: the stages' configured speed)")
+            else:
+                s.transit_speed = float(v)
+                self._end_command(s, t, C.DONE)
             return
         try:
             s.target = self._plan_command(s, c)

@@ -6,7 +6,6 @@ as possible) on 127.0.0.1 with port 0 and a real socket client.
 from __future__ import annotations
 
 import socket
-import threading
 import time
 from pathlib import Path
 
@@ -14,6 +13,7 @@ import numpy as np
 import pytest
 
 from diagrams.ippdme import protocol as P
+from diagrams.ippdme.replay import NIST_SAME_STRUCTURE, Client, open_session, prg_lines, replay_nist, structure
 
 # The NIST suite's client programs and expected replies (tests/data/nist_ippdme/README.md).
 NIST_DIR = Path(__file__).resolve().parent / "data" / "nist_ippdme"
@@ -207,16 +207,12 @@ E0010 OnMoveReportE(Time(15),Dis(3),R(),X(),Y(),Z(),Tool.A(),Tool.B(),Tool.C())
 """
 
 
-def _prg_lines(text: str) -> list[str]:
-    return [ln.strip() for ln in text.splitlines() if ln.strip() and ln.strip() not in ("\\\\", ":")]
-
-
 def test_nist_program_lines_parse():
-    lines = _prg_lines(NIST_LINES)
+    lines = prg_lines(NIST_LINES)
     programs = sorted(NIST_DIR.glob("*.prg"))
     assert len(programs) == 60
     for path in programs:
-        lines += _prg_lines(path.read_text())
+        lines += prg_lines(path.read_text())
     for ln in lines:
         c = P.parse_line(ln)
         assert c.name in P.ALL_COMMANDS
@@ -225,77 +221,6 @@ def test_nist_program_lines_parse():
 # --------------------------------------------------------------------------
 # End to end over TCP
 # --------------------------------------------------------------------------
-class Client:
-    """A line client with a reader thread: ``send`` lines, ``wait`` for replies."""
-
-    def __init__(self, address):
-        self.sock = socket.create_connection(address, timeout=5.0)
-        self.sock.settimeout(None)
-        self.lines: list[str] = []
-        self.closed = False
-        self._cond = threading.Condition()
-        self._t = threading.Thread(target=self._read, daemon=True)
-        self._t.start()
-
-    def _read(self):
-        f = self.sock.makefile("rb")
-        try:
-            for raw in f:
-                assert raw.endswith(b"\r\n"), raw
-                with self._cond:
-                    self.lines.append(raw.decode("ascii").rstrip("\r\n"))
-                    self._cond.notify_all()
-        except OSError:  # closed under us
-            pass
-        with self._cond:
-            self.closed = True
-            self._cond.notify_all()
-
-    def send(self, line: str):
-        self.sock.sendall((line + "\r\n").encode("ascii"))
-
-    def wait(self, pred, timeout: float = 60.0) -> list[str]:
-        end = time.monotonic() + timeout
-        with self._cond:
-            while not pred(self.lines):
-                assert not self.closed or pred(self.lines), f"connection closed; got {self.lines[-20:]}"
-                left = end - time.monotonic()
-                assert left > 0, f"timed out; got {self.lines[-20:]}"
-                self._cond.wait(left)
-            return list(self.lines)
-
-    def transaction(self, line: str, timeout: float = 60.0) -> list[str]:
-        """Send ``line`` and return its replies (tag &, #, !, %) once its % has arrived."""
-        tag = line[:5]
-        n0 = len(self.lines)
-        self.send(line)
-        self.wait(lambda ls: f"{tag} %" in ls[n0:], timeout)
-        return [ln for ln in self.lines[n0:] if ln.startswith(tag + " ")]
-
-    def close(self):
-        try:
-            self.sock.shutdown(socket.SHUT_RDWR)
-        except OSError:
-            pass
-        self.sock.close()
-
-
-def open_session(address, first_line: str, timeout: float = 10.0):
-    """A client whose first transaction (``first_line``) was answered: retried while a previous
-    session is still ending (the server then refuses with an E0000 line and closes)."""
-    deadline = time.monotonic() + timeout
-    while True:
-        c = Client(address)
-        tag = first_line[:5]
-        c.send(first_line)
-        ls = c.wait(lambda ls: f"{tag} %" in ls or any(x.startswith("E0000 ") for x in ls) or c.closed, 10.0)
-        if f"{tag} %" in ls:
-            return c, [x for x in ls if x.startswith(tag + " ")]
-        c.close()
-        assert time.monotonic() < deadline, ls
-        time.sleep(0.1)
-
-
 def _data(replies):
     return [r[8:] for r in replies if r[6] == "#"]
 
@@ -306,14 +231,10 @@ def _errors(replies):
 
 @pytest.fixture(scope="module")
 def server():
-    from diagrams.ippdme.server import DmeServer
-    from diagrams.live_machine import SimMachine
-    from diagrams.scenario import load_scenario
+    from diagrams.ippdme.replay import twin_server
 
-    sc = load_scenario(None, overrides=["components.ideal=true", "plant=kinematic"])
-    m = SimMachine(sc, plant="kinematic", realtime=False).start()
-    srv = DmeServer(m, host="127.0.0.1", port=0).start()
-    yield srv, m, sc
+    srv, m = twin_server()  # kinematic plant, ideal components, as fast as possible, a free port
+    yield srv, m, m.scenario
     srv.stop()
     m.stop()
 
@@ -443,32 +364,47 @@ def test_nist_start_session_transcript(server):
         c.close()
 
 
-# NIST programs whose replies do not depend on the NIST simulator's machine and world:
-# the same tags with the same & / # / ! / % sequence (runs of # collapsed).
-NIST_SAME_STRUCTURE = ("StartSession", "EndSession", "EnableUser", "DisableUser", "EnumTools", "GetChangeToolAction",
-                       "GetDMEVersion", "GetErrStatusE", "GetErrorInfo", "GetMachineClass", "GetXtdErrStatus",
-                       "Home", "IsHomed", "IsUserEnabled", "StopDaemon")
-
-
-def _structure(lines):
-    out = {}
-    for ln in lines:
-        seq = out.setdefault(ln[:5], [])
-        if not (ln[6] == "#" and seq and seq[-1] == "#"):
-            seq.append(ln[6])
-    return out
-
-
 def test_nist_replay_structure(server):
+    """Every NIST session with a .res transcript (the replay of ``microcmm serve --selftest``)."""
     srv, _, _ = server
-    for name in NIST_SAME_STRUCTURE:
-        prg = _prg_lines((NIST_DIR / f"{name}.prg").read_text())
-        res = _prg_lines((NIST_DIR / f"{name}.res").read_text())
-        c, _ = open_session(srv.address[:2], prg[0])
-        try:
-            for ln in prg[1:]:
-                c.transaction(ln)
-            time.sleep(0.1)
-            assert _structure(c.lines) == _structure(res), name
-        finally:
-            c.close()
+    results = replay_nist(srv.address[:2], data_dir=NIST_DIR)
+    assert [r.name for r in results] == list(NIST_SAME_STRUCTURE)
+    assert sorted(p.stem for p in NIST_DIR.glob("*.res")) == sorted(NIST_SAME_STRUCTURE)
+    for r in results:
+        assert r.matched, r.row()
+        assert r.got == structure(prg_lines((NIST_DIR / f"{r.name}.res").read_text()))
+
+
+def test_cli_selftest(capsys, tmp_path):
+    """``microcmm serve --selftest``: the table, exit 0; a session whose transcript differs: exit 1, named."""
+    import shutil
+
+    from diagrams.cli import main
+
+    assert main(["serve", "--selftest"]) == 0
+    out = capsys.readouterr().out
+    assert "15 of 15 sessions match" in out and all(f"{n} " in out for n in NIST_SAME_STRUCTURE)
+    # A copy of the suite with one transcript changed (IsHomed's 00020 without its data line)
+    for p in NIST_DIR.glob("*"):
+        shutil.copy(p, tmp_path / p.name)
+    res = (tmp_path / "IsHomed.res").read_bytes()
+    assert b"00020 # IsHomed(1)\r\n" in res
+    (tmp_path / "IsHomed.res").write_bytes(res.replace(b"00020 # IsHomed(1)\r\n", b"", 1))
+    assert main(["serve", "--selftest", str(tmp_path)]) == 1
+    out = capsys.readouterr().out
+    assert "IsHomed" in out and "DIFFERENT" in out and "14 of 15" in out
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["serve", "--emulate"], "need --hardware"),
+    (["serve", "--hardware"], "no URL for motors"),
+    (["serve", "--hardware", "--emulate", "--as-fast-as-possible"], "real time only"),
+    (["serve", "--hardware", "--emulate", "--motors", "/dev/null"], "do not give --motors"),
+    (["serve", "--hardware", "--emulate", "--timeout", "0"], "--timeout 0.0"),
+    (["serve", "--selftest", "/nonexistent"], "not a directory"),
+])
+def test_cli_serve_bad_input_is_named(argv, words, capsys):
+    from diagrams.cli import main
+
+    assert main(argv) == 2
+    assert words in capsys.readouterr().err

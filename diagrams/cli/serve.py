@@ -1,4 +1,5 @@
-"""``microcmm serve [--scenario FILE] [--host 127.0.0.1] [--port 1294] [--realtime | --as-fast-as-possible]``.
+"""``microcmm serve [--scenario FILE] [--hardware [--emulate | --motors URL --lasers URL URL URL --probe URL]]
+[--host 127.0.0.1] [--port 1294] [--realtime | --as-fast-as-possible] [--selftest [DIR]]``.
 
 An I++ DME 1.4 server on TCP: CMM software drives the simulated machine (the
 measurement executor of the job diagram) with ``TTTTT Command(args)`` lines.
@@ -6,13 +7,21 @@ One session at a time; loopback by default. Units on the wire: mm and degrees;
 the I++ machine coordinate system is the machine frame shifted to the work
 envelope's centre (``diagrams/ippdme/README.md``). Ctrl-C (or SIGTERM) stops the
 server, a motion in progress and the simulation. Exit codes: 0 stopped, 2 bad input.
+
+``--hardware``: the same server on the hardware station (the devices at the URLs, or
+``scenario.hardware``), always in real time; with ``--emulate`` it first starts
+emulators backed by the simulation in this process (as ``microcmm run --hardware
+--emulate``) and measures through them. ``--selftest``: replay the NIST test-suite
+sessions (``tests/data/nist_ippdme/``, or DIR) against an in-process server on the twin,
+print a table; exit code 0 when every session matches its transcript, 1 otherwise.
 """
 from __future__ import annotations
 
 import sys
 import time
 
-from diagrams.cli.common import TermAsInterrupt, UserError, add_scenario_args, int_arg
+from diagrams.cli.common import TermAsInterrupt, UserError, add_device_args, add_scenario_args, int_arg, \
+    urls_from_args
 
 
 def register(sub) -> None:
@@ -34,17 +43,62 @@ def register(sub) -> None:
                    help="machine model behind the station ports (default: the scenario's)")
     p.add_argument("--ideal", action="store_true", help="zero every error source (components.ideal=true)")
     p.add_argument("--out", default=None, help="directory for points.csv / positioning.csv (default: none)")
+    p.add_argument("--hardware", action="store_true",
+                   help="serve the machine (the hardware station, real time): give the devices, or --emulate")
+    add_device_args(p)
+    p.add_argument("--emulate", action="store_true",
+                   help="with --hardware: start emulators backed by the simulation (the scenario's workpieces) in "
+                   "this process and serve the hardware station through them")
+    p.add_argument("--timeout", type=float, default=5.0, metavar="S", help="open/handshake timeout per device [s]")
+    p.add_argument("--selftest", nargs="?", const="", default=None, metavar="DIR",
+                   help="replay the NIST I++ DME test-suite sessions (tests/data/nist_ippdme/, or DIR) against an "
+                   "in-process server on the twin, print the table, exit 1 on a difference")
     p.add_argument("--quiet", action="store_true", help="no connection log lines")
     p.set_defaults(func=run)
 
 
+def _selftest(args) -> int:
+    from pathlib import Path
+
+    from diagrams.ippdme.replay import NIST_DIR, selftest
+
+    d = Path(args.selftest) if args.selftest else NIST_DIR
+    if not d.is_dir():
+        raise UserError(f"--selftest {args.selftest!r}: not a directory (the NIST .prg/.res files)")
+    if not list(d.glob("*.res")):
+        raise UserError(f"--selftest {str(d)!r}: no .res transcripts there")
+    try:
+        return selftest(d, out=lambda line: print(line, flush=True))
+    except FileNotFoundError as e:
+        raise UserError(str(e)) from None
+
+
 def run(args) -> int:
-    from diagrams.ippdme.server import DmeServer
     from diagrams.live_machine import SimMachine
     from diagrams.scenario import load_scenario
 
+    if args.selftest is not None:
+        return _selftest(args)
+    urls = urls_from_args(args)
+    if (urls or args.emulate) and not args.hardware:
+        raise UserError("--motors/--lasers/--probe/--emulate need --hardware")
+    if args.hardware and args.emulate and urls:
+        raise UserError("--emulate starts its own emulators: do not give --motors/--lasers/--probe")
+    if args.hardware and not args.realtime:
+        raise UserError("--as-fast-as-possible: the machine (--hardware) runs in real time only")
+    if args.hardware and args.plant:
+        raise UserError(f"--plant {args.plant}: with --hardware the machine is the plant")
+    if not 0 < args.timeout < 600:
+        raise UserError(f"--timeout {args.timeout}: must be in (0, 600) s")
     overrides = list(args.overrides) + (["components.ideal=true"] if args.ideal else [])
     scenario = load_scenario(args.scenario, overrides=overrides)
+    if args.hardware and not args.emulate:
+        from diagrams.hardware_station import hardware_urls
+
+        try:
+            hardware_urls(scenario, urls)
+        except ValueError as e:
+            raise UserError(str(e)) from None
     out = None
     if args.out:
         from pathlib import Path
@@ -56,28 +110,59 @@ def run(args) -> int:
         if not args.quiet:
             print(f"microcmm serve: {msg}", file=sys.stderr, flush=True)
 
-    machine = SimMachine(scenario, plant=args.plant, realtime=args.realtime, out_dir=out)
-    machine.start()
+    emu = None
+    if args.hardware and args.emulate:
+        from hw_interface.sim_backends import start_emulators
+
+        emu = start_emulators(scenario, backed_by_sim=True)
+        urls = dict(emu.urls)
+        log("emulators (backed by the simulation): " + ", ".join(f"{k} {v}" for k, v in urls.items()))
     try:
+        if args.hardware:
+            machine = SimMachine(scenario, realtime=True, out_dir=out, hardware=True, urls=urls,
+                                 truth=emu.truth if emu is not None else None, open_timeout=args.timeout)
+        else:
+            machine = SimMachine(scenario, plant=args.plant, realtime=args.realtime, out_dir=out)
         try:
-            server = DmeServer(machine, host=args.host, port=args.port, log=log)
-        except OSError as e:
-            raise UserError(f"cannot listen on {args.host}:{args.port}: {e}") from None
-        server.start()
-        host, port = server.address[:2]
-        c = machine.machine.envelope_centre
-        print(f"I++ DME 1.4 server on {host}:{port} ({scenario.machine}, "
-              f"{'real time' if args.realtime else 'as fast as possible'}); MachineCsy origin = envelope centre "
-              f"({c[0] * 1e3:.4f}, {c[1] * 1e3:.4f}, {c[2] * 1e3:.4f}) mm of the machine frame; Ctrl-C stops",
-              flush=True)
+            machine.start()
+        except RuntimeError as e:
+            machine.stop()
+            print(f"microcmm serve: {e}", file=sys.stderr)
+            return 1
         try:
-            with TermAsInterrupt():
-                while machine.alive:
-                    time.sleep(0.2)
-        except KeyboardInterrupt:
-            log("stopping")
+            return _serve(args, scenario, machine, log)
         finally:
-            server.stop()
+            machine.stop()
     finally:
-        machine.stop()
+        if emu is not None:
+            emu.stop()
+
+
+def _serve(args, scenario, machine, log) -> int:
+    from diagrams.ippdme.server import DmeServer
+
+    if args.host not in ("127.0.0.1", "localhost", "::1"):
+        print(f"microcmm serve: WARNING: listening on {args.host}, not loopback: any host that reaches this port "
+              "can move the machine", file=sys.stderr, flush=True)
+    try:
+        server = DmeServer(machine, host=args.host, port=args.port, log=log)
+    except OSError as e:
+        raise UserError(f"cannot listen on {args.host}:{args.port}: {e}") from None
+    server.start()
+    host, port = server.address[:2]
+    c = machine.machine.envelope_centre
+    where = ("the machine (hardware station" + (", emulated" if args.emulate else "") + ")") if args.hardware \
+        else "the simulated machine"
+    print(f"I++ DME 1.4 server on {host}:{port} for {where} ({scenario.machine}, "
+          f"{'real time' if args.realtime else 'as fast as possible'}); MachineCsy origin = envelope centre "
+          f"({c[0] * 1e3:.4f}, {c[1] * 1e3:.4f}, {c[2] * 1e3:.4f}) mm of the machine frame; Ctrl-C stops",
+          flush=True)
+    try:
+        with TermAsInterrupt():
+            while machine.alive:
+                time.sleep(0.2)
+    except KeyboardInterrupt:
+        log("stopping")
+    finally:
+        server.stop()
     return 0

@@ -6,6 +6,8 @@ and errors -> lines; the error table; the Tool property tree; coordinate systems
 ``CommandQueue``, their ``CommandEvent`` records -> replies) and ``DmeServer``
 (the TCP listener, one session at a time), over the
 machine of ``diagrams/live_machine.py`` (the job diagram on one simulator thread). ``microcmm serve`` starts it
-(``diagrams/cli/serve.py``). What is supported, units, frames, error codes:
+(``diagrams/cli/serve.py``). ``replay``: the NIST test-suite replay (``microcmm serve
+--selftest``) and a line client; ``bench``: ``benchmarks()`` for ``microcmm bench``.
+What is supported, units, frames, error codes:
 ``diagrams/ippdme/README.md``.
 """

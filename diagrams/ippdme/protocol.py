@@ -474,11 +474,14 @@ class ToolParams:
 
     @staticmethod
     def for_machine(stage_max_speed: float, stage_max_accel: float, approach_speed: float,
-                    approach_distance: float, approach_overrun: float, retract_distance: float) -> "ToolParams":
-        """Defaults from the machine and the job, SI in, mm out."""
+                    approach_distance: float, approach_overrun: float, retract_distance: float,
+                    tip_max_speed: float | None = None) -> "ToolParams":
+        """Defaults from the machine and the job, SI in, mm out. ``tip_max_speed``: GoToPar.Speed's Max
+        (= Def, "as fast as the stages go"; default the stage maximum)."""
         v, a = stage_max_speed * 1e3, stage_max_accel * 1e3
+        vt = v if tip_max_speed is None else tip_max_speed * 1e3
         return ToolParams({
-            "GoToPar.Speed": Param(v, v, 0.001, v),
+            "GoToPar.Speed": Param(vt, vt, 0.001, vt),
             "GoToPar.Accel": Param(a, a, 0.001, a),
             "PtMeasPar.Speed": Param(approach_speed * 1e3, approach_speed * 1e3, 0.001, 4.0),
             "PtMeasPar.Accel": Param(a, a, 0.001, a),

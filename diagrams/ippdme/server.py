@@ -18,9 +18,11 @@ from __future__ import annotations
 
 import math
 import queue
+import select
 import socket
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -91,10 +93,16 @@ class DmeSession:
         self.frames = P.Frames(centre=np.asarray(mach.envelope_centre, float))
         self.envelope_half = 0.5 * float(mach.envelope_size) * 1e3  # [mm]
         self.ball_radius = float(mach.probe.stylus_ball_radius)  # [m]
+        from analysis.kinematics import max_tip_speed
+
+        # GoToPar.Speed: the tip's speed along each transit move (SetMotionParams.transit_speed); its Max
+        # (= Def) is the bound of the tip speed with every stage at its maximum: "as fast as the stages go".
+        vt = max_tip_speed(mach, mach.stage.max_speed, safety=1.0)
         self.tools = {name: P.ToolParams.for_machine(mach.stage.max_speed, mach.stage.max_acceleration,
                                                      job.approach_speed, job.approach_distance,
-                                                     job.approach_overrun, job.retract_distance)
+                                                     job.approach_overrun, job.retract_distance, tip_max_speed=vt)
                       for name in TOOLS}
+        self._speed_sent = 0.0  # the executor's transit_speed [m/s] (0: its default, the stages' own speed)
         for t in ("NoTool", "RefTool"):  # they do not measure
             self.tools[t].values["PtMeasPar.Speed"].act = self.tools[t].values["PtMeasPar.Speed"].default
         self.tools[MEASURING_TOOL].values["PtMeasPar.Speed"].min = 0.01  # >= job.touch_speed (5 um/s)
@@ -114,6 +122,9 @@ class DmeSession:
         self._current: P.Command | None = None
         self._running_cid: int | None = None
         self._fault_seen = machine.snapshot().fault
+        # command name -> handler (built once: a getattr of a fresh name string per command would churn
+        # the interpreter's attribute cache, which the memory benchmark sees as growth)
+        self._handlers = {n[5:]: getattr(self, n) for n in dir(type(self)) if n.startswith("_cmd_")}
         self._worker = threading.Thread(target=self._work, name="ippdme-worker", daemon=True)
         self._worker.start()
         machine.add_listener(self._on_snapshot)
@@ -181,7 +192,7 @@ class DmeSession:
             if self.error_state and not cmd.event and cmd.name not in ALLOWED_IN_ERROR:
                 why = self.last_error.text if self.last_error is not None else "error state"
                 raise P.DmeError(514, f"the server is in its error state ({why})")
-            handler = getattr(self, f"_cmd_{cmd.name}", None)
+            handler = self._handlers.get(cmd.name)
             if handler is None:
                 raise P.DmeError(501, cmd.name)
             handler(cmd)
@@ -201,6 +212,8 @@ class DmeSession:
         """Put ``command`` on the executor's queue and wait for its end; failures raise DmeError."""
         if not self.m.alive:
             raise P.DmeError(503, "the simulation is not running")
+        if self._closed.is_set():
+            raise P.DmeError(6, "the client disconnected")
         c = self.m.put(command)
         self._running_cid = c.id
         try:
@@ -208,12 +221,17 @@ class DmeSession:
                              cancelled=self._closed.is_set)
             if ev is None:
                 if self._closed.is_set():
+                    self.m.put(C.Stop())  # (close() sent one too, unless this command started after it)
                     raise P.DmeError(6, "the client disconnected")
                 self.m.put(C.Stop())
                 raise P.DmeError(511, f"{command.name} did not finish in time (stopped)")
             if ev.status == C.FAILED:
-                self._fault_seen = self.m.snapshot().fault
-                raise executor_error(ev.reason)
+                snap = self.m.snapshot()
+                self._fault_seen = snap.fault
+                err = executor_error(ev.reason)
+                if snap.hardware_fault:  # on the machine: the device's own cause (device, port, bytes)
+                    err = P.DmeError(err.code, f"{err.detail}; cause: {snap.hardware_fault}", err.severity)
+                raise err
             return ev
         finally:
             self._running_cid = None
@@ -346,8 +364,20 @@ class DmeSession:
         self._data(cmd, f"IsHomed({int(self.homed)})")
 
     # ---------------------------------------------------------------- motion
+    def _sync_speed(self):
+        """The active tool's GoToPar.Speed to the executor (SetMotionParams), if it changed since last sent."""
+        p = self.tools[self.tool].values["GoToPar.Speed"]
+        v = 0.0 if p.act >= p.max * (1 - 1e-6) else p.act * 1e-3  # Max (to the wire's 6 decimals): stages' own speed
+        if v != self._speed_sent:
+            try:
+                self._run_executor(C.SetMotionParams(values=(("transit_speed", v),)), timeout=60.0)
+            except P.DmeError as e:
+                raise P.DmeError(509, f"Tool.GoToPar.Speed: {e.detail}") from None
+            self._speed_sent = v
+
     def _cmd_Home(self, cmd):
         P.no_args(cmd)
+        self._sync_speed()
         self._run_executor(C.Home())
         self.homed = True
 
@@ -365,6 +395,7 @@ class DmeSession:
         self._need_homed()
         goal = self.frames.to_si(self._target(vals))
         self._check_envelope(goal)
+        self._sync_speed()
         self._run_executor(C.GoTo(tip=tuple(float(v) for v in goal)))
 
     def _cmd_PtMeas(self, cmd):
@@ -387,8 +418,17 @@ class DmeSession:
         surf_si = self.frames.to_si(surf)
         nominal = surf_si + self.ball_radius * n_si
         self._check_envelope(nominal)
-        ev = self._run_executor(C.PtMeas(nominal=tuple(float(v) for v in nominal),
-                                         direction=tuple(float(v) for v in -n_si)))
+        self._sync_speed()
+        try:
+            ev = self._run_executor(C.PtMeas(nominal=tuple(float(v) for v in nominal),
+                                             direction=tuple(float(v) for v in -n_si)))
+        except P.DmeError as e:
+            if e.code != 1006:
+                raise
+            # No surface within Search: the probe goes back to the approach start (the executor holds
+            # it at the end of the search line, in FAULT): ClearFault, then a GoTo there.
+            approach = self.tools[MEASURING_TOOL].values["PtMeasPar.Approach"].act * 1e-3
+            raise P.DmeError(1006, e.detail + self._retract_to(nominal + approach * n_si)) from None
         points = self.m.snapshot().points
         if not 0 <= ev.point < len(points):
             raise P.DmeError(511, f"PtMeas done without its point (index {ev.point})")
@@ -403,6 +443,19 @@ class DmeSession:
             elif k == "ER":
                 parts.append(f"ER({P.fmt_num(self.ball_radius * 1e3)})")
         self._data(cmd, ", ".join(parts))
+
+    def _retract_to(self, start_si) -> str:
+        try:
+            self._run_executor(C.ClearFault(), timeout=60.0)
+            end = time.monotonic() + 30.0
+            while self.m.snapshot().mode in ("FAULT", "INIT", "RELEASE") and time.monotonic() < end:
+                time.sleep(0.01)
+            self._run_executor(C.GoTo(tip=tuple(float(v) for v in start_si)))
+        except P.DmeError as e:
+            self._fault_seen = self.m.snapshot().fault
+            return f"; the retract to the approach start failed: {e.text}"
+        self._fault_seen = self.m.snapshot().fault
+        return "; the probe retracted to the approach start"
 
     def _cmd_OnPtMeasReport(self, cmd):
         keys = P.empty_keys(cmd, ("X", "Y", "Z", "IJK", "ER"))
@@ -636,6 +689,8 @@ class DmeSession:
                 and self._current is None:
             self._fault_seen = snap.fault
             e = executor_error(snap.fault)
+            if snap.hardware_fault:
+                e = P.DmeError(e.code, f"{e.detail}; cause: {snap.hardware_fault}", e.severity)
             self.send(P.error(P.UNSOLICITED_TAG, e, "executor"))
             self._note_error(e, "executor")
 
@@ -643,8 +698,83 @@ class DmeSession:
 # --------------------------------------------------------------------------
 # TCP
 # --------------------------------------------------------------------------
+class _Outbox:
+    """Reply lines to one client, in order. ``push`` (any thread: the reader, the worker, the
+    simulator's listener) sends at once when nothing is waiting and the socket can take it (a
+    non-blocking send: one thread hop less per reply), else queues the rest for the writer thread
+    (``run``), which may block up to ``write_timeout``. ``drop(why)`` is called when the client does
+    not take its replies (``max_lines`` waiting, or one not taken within ``write_timeout``) or the
+    connection fails; nothing is sent after it. ``push`` never blocks."""
+
+    def __init__(self, conn: socket.socket, max_lines: int, write_timeout: float, drop):
+        self.conn, self.max_lines, self.write_timeout, self._drop = conn, int(max_lines), float(write_timeout), drop
+        self._cond = threading.Condition()
+        self._q: deque = deque()
+        self._busy = False  # the writer is sending an item
+        self._closed = False
+        self._dead = False
+
+    def _fail(self, why: str):  # with the lock held
+        self._dead = True
+        self._q.clear()
+        self._cond.notify_all()
+        self._drop(why)
+
+    def push(self, line: str):
+        data = (line + "\r\n").encode("ascii", "replace")
+        with self._cond:
+            if self._dead or self._closed:
+                return
+            if not self._q and not self._busy:
+                try:
+                    _, w, _ = select.select([], [self.conn], [], 0)
+                    n = self.conn.send(data, socket.MSG_DONTWAIT) if w else 0
+                except (BlockingIOError, InterruptedError, socket.timeout):
+                    n = 0
+                except (OSError, ValueError):
+                    self._fail("the connection failed")
+                    return
+                if n == len(data):
+                    return
+                data = data[n:]
+            if len(self._q) >= self.max_lines:
+                self._fail(f"does not read its replies ({self.max_lines} lines waiting)")
+                return
+            self._q.append(data)
+            self._cond.notify()
+
+    def close(self):
+        with self._cond:
+            self._closed = True
+            self._cond.notify_all()
+
+    def run(self):
+        while True:
+            with self._cond:
+                while not self._q and not self._closed and not self._dead:
+                    self._cond.wait()
+                if not self._q:
+                    return
+                data = self._q.popleft()
+                self._busy = True
+            try:
+                self.conn.sendall(data)
+                ok = True
+            except socket.timeout:
+                ok, why = False, f"took no reply for {self.write_timeout:.0f} s"
+            except OSError:
+                ok, why = False, "the connection failed"
+            with self._cond:
+                self._busy = False
+                if not ok and not self._dead:
+                    self._fail(why)
+
+
 class DmeServer:
     """TCP listener: one client (session) at a time; a second one gets an E0000 error and is closed."""
+
+    OUT_MAX = 10000  # reply lines waiting for a client before it counts as not reading
+    WRITE_TIMEOUT = 10.0  # [s] a client must take a reply line within this
 
     def __init__(self, machine: SimMachine, host: str = "127.0.0.1", port: int = 1294, log=None):
         self.m = machine
@@ -698,47 +828,73 @@ class DmeServer:
             self._active.start()
 
     def _serve(self, conn: socket.socket, addr):
+        """One client: a reader loop (here) and a writer thread. A client that does not take its
+        replies (``OUT_MAX`` lines waiting, or a line not taken within ``WRITE_TIMEOUT``) is closed,
+        which ends the session like a disconnect (a motion stopped)."""
         self._conns.append(conn)
-        out: queue.Queue = queue.Queue()
+        dropped = threading.Event()
 
-        def writer():
-            while True:
-                line = out.get()
-                if line is None:
-                    return
+        def drop(why: str):
+            if not dropped.is_set():
+                dropped.set()
+                self.log(f"client {addr[0]}:{addr[1]}: {why}: closing the connection")
                 try:
-                    conn.sendall((line + "\r\n").encode("ascii", "replace"))
+                    conn.shutdown(socket.SHUT_RDWR)
                 except OSError:
-                    return
+                    pass
 
-        wt = threading.Thread(target=writer, name="ippdme-writer", daemon=True)
-        wt.start()
-        session = DmeSession(self.m, out.put)
-        buf = b""
         try:
-            conn.settimeout(0.2)
-            while not self._stop.is_set():
+            conn.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 1 << 16)  # lines are short: no deep buffer
+            conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)  # each reply line at once
+        except OSError:
+            pass
+        conn.settimeout(self.WRITE_TIMEOUT)  # the writer's sendall; the reader waits in select()
+        outbox = _Outbox(conn, self.OUT_MAX, self.WRITE_TIMEOUT, drop)
+        push = outbox.push
+        wt = threading.Thread(target=outbox.run, name="ippdme-writer", daemon=True)
+        wt.start()
+        session = DmeSession(self.m, push)
+        buf = b""
+        discarding = False  # inside a line longer than IPP_LINE_MAX: drop it up to its end
+        try:
+            while not self._stop.is_set() and not dropped.is_set():
                 try:
+                    ready, _, _ = select.select([conn], [], [], 0.2)
+                    if not ready:
+                        continue
                     chunk = conn.recv(65536)
-                except socket.timeout:
-                    continue
-                except OSError:
+                except (OSError, ValueError):
                     break
                 if not chunk:
                     break
                 buf += chunk
-                while b"\n" in buf:
-                    raw, buf = buf.split(b"\n", 1)
+                if b"\n" not in chunk:
+                    pieces = []
+                else:
+                    pieces = buf.split(b"\n")
+                    buf = pieces.pop()  # the unfinished rest
+                for raw in pieces:
+                    if dropped.is_set():
+                        break
+                    if discarding:  # the end of the over-long line
+                        discarding = False
+                        continue
                     line = raw.rstrip(b"\r").decode("latin-1")
-                    if line.strip():
+                    if len(raw) > P.IPP_LINE_MAX:
+                        session.send(P.error(P.UNSOLICITED_TAG, P.DmeError(0, "line too long, discarded"),
+                                             line[:80]))
+                    elif line.strip():
                         session.handle_line(line)
                 if len(buf) > P.IPP_LINE_MAX:
-                    session.send(P.error(P.UNSOLICITED_TAG, P.DmeError(0, "line too long, discarded"), "input"))
+                    if not discarding:
+                        session.send(P.error(P.UNSOLICITED_TAG, P.DmeError(0, "line too long, discarded"),
+                                             buf[:80].decode("latin-1")))
+                    discarding = True
                     buf = b""
         finally:
             session.close()
-            out.put(None)
-            wt.join(2.0)
+            outbox.close()  # the writer sends what is waiting (a closed connection: nothing) and ends
+            wt.join(self.WRITE_TIMEOUT + 2.0)
             try:
                 conn.close()
             except OSError:

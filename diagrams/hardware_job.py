@@ -18,7 +18,8 @@ import numpy as np
 
 from diagrams import job as J
 from diagrams import run_folder as RF
-from diagrams.hardware_station import hardware_urls
+from diagrams.hardware_station import check_distinct_urls, hardware_urls
+from hw_interface import preflight as PF
 from hw_interface.adapter_base import HardwareFault
 from hw_interface.optoncdt.driver import LaserError
 from hw_interface.probe_line.driver import ProbeLineError
@@ -57,7 +58,8 @@ def _vec(row, keys, scale):
 
 def run_hardware_job(scenario, out_dir, *, urls: dict | None = None, resume: bool = False,
                      realtime_rate: float = 1.0, progress=None, open_timeout: float = 5.0,
-                     chunk: float = 0.1, write_outputs: bool = True, truth=None):
+                     chunk: float = 0.1, write_outputs: bool = True, truth=None, home: bool = False,
+                     log=None):
     """The measurement job of ``diagrams.job`` with the hardware station, in real time.
 
     Builds the job with ``diagrams.job.build_job_diagram`` (the hardware station,
@@ -73,6 +75,15 @@ def run_hardware_job(scenario, out_dir, *, urls: dict | None = None, resume: boo
     job continues with the next one, and the report fits all points on disk.
     ``truth``: sim-backed emulators' ``SimulatedMachine`` (``EmulatorSet.truth``)
     for the true-tip columns; None on a machine.
+
+    Pre-flight, after the devices open and before anything moves (``HardwareSession.preflight``,
+    ``hw_interface/preflight.py``): every stage must report homed, or with ``home`` the
+    stages are homed first in the order ``preflight.homing_plan_from_lasers`` chooses
+    (watching the probe; the report's ``hardware.homing`` says what was checked); the
+    probe must be seated; and the laser readings must fit the stage heights and the
+    kinematics (``preflight.check_consistency``: swapped laser cables, one laser URL given
+    for several lasers). A failed check ends the run in FAULT with the reason and nothing
+    moved. ``log``: a callable for progress lines of the pre-flight (None: silent).
     Returns the job's ``JobResult`` (its report carries a ``hardware`` section).
     """
     jobspec = scenario.job.validate()
@@ -102,7 +113,7 @@ def run_hardware_job(scenario, out_dir, *, urls: dict | None = None, resume: boo
     run = J.JobRun(parts, realtime_rate=realtime_rate)
     session = HardwareSession(parts, run, open_timeout)
     try:
-        session.open()
+        session.open(preflight=dict(scenario=scenario, home=home, log=log, resume=bool(done_rows)))
         t_limit = (jobspec.max_sim_time if jobspec.max_sim_time > 0 else
                    J.estimate_duration(jobspec, len(parts.geometry.targets) - k0))
         run.run(t_limit, chunk, progress=progress, check=session.check)
@@ -116,9 +127,15 @@ def run_hardware_job(scenario, out_dir, *, urls: dict | None = None, resume: boo
     ok, cause, final = session.ok, session.cause, session.final
     pts = _points_on_disk(out, jobspec)
     section = session.section(realtime_rate, resumed_from_point=k0 + 1 if k0 else None,
-                              points_on_disk=len(pts.measured))
-    mode = status.mode if status is not None else "INIT"
+                              points_on_disk=len(pts.measured), points_before_this_run=k0,
+                              points_recorded_this_run=int(status.n_recorded) if status is not None else 0)
+    mode = status.mode if status is not None else "FAULT"  # not started (a device, or a pre-flight check)
     fault = session.fault_text(status)
+    if not ok and mode != "FAULT":
+        # A run ends DONE or FAULT: a hardware fault the controller did not act on (e.g. after its last
+        # point), the time limit or Ctrl-C end it in FAULT, with the mode it was in named.
+        fault = (fault + "; " if fault else "") + f"the job ended in mode {mode} without finishing"
+        mode = "FAULT"
     # stopped only when every stage confirmed it: a stage that does not answer is named, not assumed
     unconfirmed = [k for k in "abc" if not (final.get(k, {}).get("answering") and final.get(k, {}).get("idle"))]
     stopped = not unconfirmed
@@ -154,14 +171,28 @@ class HardwareSession:
         self.final = {}
         self.ok = False
         self.wall = 0.0
+        self.checks = {}  # the pre-flight's findings (report: hardware.preflight / hardware.homing)
 
-    def open(self) -> None:
+    def open(self, preflight: dict | None = None) -> None:
         hw = self.hw
+        try:
+            check_distinct_urls(hw.urls)
+        except ValueError as e:
+            self._refuse(str(e) + " (nothing opened)")
         try:
             hw.open(self.open_timeout)
         except Exception as e:  # a device that does not open: the job does not start, the cause is named
             self.cause = _open_fault(e)
             raise HardwareNotStarted(str(e)) from e
+        if preflight is not None:
+            try:
+                self.preflight(**preflight)
+            except HardwareNotStarted:
+                raise
+            except Exception as e:  # a device failing during the checks (or the homing): named, the job not started
+                self.cause = _open_fault(e)
+                self.cause.channel = self.cause.channel.replace("(at open)", "(pre-flight)")
+                raise HardwareNotStarted(str(e)) from e
         z_now = hw.motors.positions()
         if not np.all(np.isfinite(z_now)):
             raise RuntimeError(f"no stage positions from {hw.urls['motors']} after open")
@@ -169,6 +200,94 @@ class HardwareSession:
         s0 = self.parts.controller.initial_state()
         s0.z_cmd = z_now.copy()
         self.run.cctx.get_mutable_abstract_state(0).set_value(s0)
+
+    def _refuse(self, message: str) -> None:
+        self.cause = HardwareFault("setup", "pre-flight check (nothing moved by the job)", self.hw.urls.get("motors", ""),
+                                   "SetupRefused", message, 0.0, time.monotonic())
+        raise HardwareNotStarted(message)
+
+    def preflight(self, scenario, home: bool = False, log=None, resume: bool = False) -> None:
+        """The checks before the job moves anything (``run_hardware_job``'s docstring). On a resume, a
+        stage still reporting the stall that ended the interrupted run is sent Stop (which
+        acknowledges it) and named in the report; on a new run a stalled stage is refused."""
+        hw, m = self.hw, self.parts.machine
+        chain, line = hw.motors.chain, hw.probe.line
+        stalled = [d for d in (1, 2, 3) if _status_now(chain, d) == 13]
+        if stalled:
+            names = ", ".join(PF.LEGS[d - 1] for d in stalled)
+            if not resume:
+                self._refuse(f"stage(s) {names} report a stall (status 13): check the machine, then Stop them "
+                             f"(microcmm hw ... move) or resume the interrupted run (nothing moved)")
+            for d in stalled:
+                chain.stop([d])
+            chain.clear_faults()
+            self.checks["stall_acknowledged"] = [PF.LEGS[d - 1] for d in stalled]
+            if log is not None:
+                log(f"stage(s) {names} reported the stall of the interrupted run: Stop sent (acknowledged)")
+        weights = J.station_weights(scenario, m, _PREFLIGHT_SAMPLES)
+        unhomed = [PF.LEGS[i] for i, st in enumerate(chain.latest().stages) if not st.homed]
+        self.checks["homed_at_open"] = not unhomed
+        if unhomed and not home:
+            self._refuse(f"stage(s) {', '.join(unhomed)} not homed: their positions mean nothing (a stage "
+                         f"reports its maximum range at power-up); measure --home homes them first in a "
+                         f"checked order, or home with 'microcmm hw home' (nothing moved)")
+        if line.latest().triggered:
+            if unhomed:
+                self._refuse("the probe is triggered and the stages are not homed: free the stylus by hand "
+                             "(nothing moved)")
+            self._back_off(scenario, log)
+        if unhomed:
+            r = _laser_means(hw, _PREFLIGHT_SAMPLES)
+            if not np.all(np.isfinite(r)):
+                self._refuse(f"cannot plan the homing: no valid reading from laser(s) "
+                             f"{', '.join(PF.LEGS[i] for i in range(3) if not np.isfinite(r[i]))} (nothing moved)")
+            plan = PF.homing_plan_from_lasers(m, r, tuple(scenario.workpieces), u_leg=float(np.max(weights.leg)))
+            self.checks["homing"] = {"order": plan.describe(), "groups": [list(g) for g in (plan.order or ())],
+                                     "proven_safe": plan.proven, "poses_checked": plan.n_poses,
+                                     "checked": plan.checked}
+            if log is not None:
+                log(f"homing: {plan.describe()}; checked: " + "; ".join(plan.checked))
+            if not plan.safe:
+                self._refuse("no usable homing order: " + "; ".join(plan.checked) + " (nothing moved)")
+            try:
+                PF.execute_homing(chain, plan, line, log)
+            except PF.TriggeredDuringMove as e:
+                self._refuse(str(e))
+        # fresh positions (a poll after the homing) and readings at rest
+        z = hw.motors.z_min + np.array([_position_now(chain, d) for d in (1, 2, 3)])
+        r = _laser_means(hw, _PREFLIGHT_SAMPLES)
+        cons = PF.check_consistency(m, z, r, weights)
+        self.checks["consistency"] = {"chi2": cons.chi2, "threshold": cons.threshold, "ok": cons.ok,
+                                      "z_mm": (z * 1e3).tolist(), "laser_mm": (r * 1e3).tolist()}
+        if log is not None:
+            log(f"setup check: chi-square {cons.chi2:.2f} (refused above {cons.threshold:.1f})")
+        if not cons.ok:
+            self._refuse(cons.reason + " (nothing moved by the job)")
+
+    def _back_off(self, scenario, log=None) -> None:
+        """The stylus touches a workpiece before the job (a run that faulted mid-touch): move it
+        ``job.retract_distance`` off along the surface normal, or refuse (``preflight.backoff_target``)."""
+        hw, m = self.hw, self.parts.machine
+        chain, line = hw.motors.chain, hw.probe.line
+        z = hw.motors.z_min + np.array([_position_now(chain, d) for d in (1, 2, 3)])
+        dist = float(scenario.job.retract_distance)
+        target, why = PF.backoff_target(m, z, tuple(scenario.workpieces), distance=dist)
+        if target is None:
+            self._refuse(f"the probe is triggered before the job and {why}: free the stylus (nothing moved)")
+        if log is not None:
+            log(f"the probe is triggered: backing off {dist * 1e3:.2f} mm along the surface normal")
+        reqs = [chain.send_move_absolute(d, float(target[d - 1]) - hw.motors.z_min) for d in (1, 2, 3)]
+        t_end = time.monotonic() + max(chain.motion_timeout(d, abs(target[d - 1] - z[d - 1])) for d in (1, 2, 3))
+        for r in reqs:
+            r.wait(max(0.0, t_end - time.monotonic()))
+        t_seat = time.monotonic() + 0.5
+        while line.latest().triggered and time.monotonic() < t_seat:
+            time.sleep(0.01)
+        self.checks["backoff"] = {"from_z_mm": (z * 1e3).tolist(), "to_z_mm": (np.asarray(target) * 1e3).tolist(),
+                                  "seated_after": not line.latest().triggered}
+        if line.latest().triggered:
+            self._refuse(f"the probe stays triggered after backing off {dist * 1e3:.2f} mm from the workpiece: "
+                         f"free the stylus")
 
     def check(self, t, status) -> bool:
         if self.cause is None:
@@ -215,6 +334,7 @@ class HardwareSession:
             "urls": hw.urls,
             "emulated_truth": hw.truth is not None,
             **extra,
+            "preflight": self.checks,
             "cause": str(cause) if cause is not None else "",
             "cause_detected_monotonic_s": cause.wall_time if cause is not None else None,
             "all_faults": [str(f) for f in _safe_faults(hw, ctx)],
@@ -224,6 +344,44 @@ class HardwareSession:
                          **hw.lasers.timing.summary()},
             "warnings": hw.warnings(),
         }
+
+
+_PREFLIGHT_SAMPLES = 75  # laser samples averaged for the pre-flight checks (0.1 s at 750 Hz)
+
+
+def _position_now(chain, device: int, attempts: int = 3) -> float:
+    """A fresh position query [m from home] (a query lost on a busy line is asked again)."""
+    for k in range(attempts):
+        try:
+            return chain.position(device, timeout=1.0)
+        except (ZaberError, TimeoutError):
+            if k == attempts - 1:
+                raise
+            time.sleep(0.05)
+    return math.nan
+
+
+def _status_now(chain, device: int) -> int | None:
+    try:
+        return chain.status(device, timeout=1.0)
+    except (ZaberError, TimeoutError):
+        return None
+
+
+def _laser_means(hw, n: int, timeout: float = 1.5) -> np.ndarray:
+    """Mean of ``n`` fresh samples per laser [m from the start of the range]; NaN where none is valid."""
+    sensors = hw.lasers.array.sensors
+    c0 = [s.latest().count for s in sensors]
+    t_end = time.monotonic() + timeout
+    while time.monotonic() < t_end and min(s.latest().count - c for s, c in zip(sensors, c0)) < n:
+        time.sleep(0.005)
+    out = []
+    for s in sensors:
+        _, v = s.recent(n)
+        d = s.config.conversion.to_distance_m(v) if len(v) else np.array([np.nan])
+        d = np.asarray(d, float)
+        out.append(float(np.nanmean(d)) if np.any(np.isfinite(d)) else math.nan)
+    return np.array(out)
 
 
 def _open_fault(e):
@@ -308,6 +466,13 @@ def _hardware_text(h: dict) -> list[str]:
         lines.append(f"resumed from point {h['resumed_from_point']}; {h['points_on_disk']} points on disk in total")
     if h.get("cause"):
         lines.append(f"cause: {h['cause']}")
+    pf = h.get("preflight") or {}
+    if pf.get("homing"):
+        lines.append(f"homing: {pf['homing']['order']}; checked: " + "; ".join(pf["homing"]["checked"]))
+    if pf.get("consistency"):
+        c = pf["consistency"]
+        lines.append(f"setup check (lasers against stages and kinematics): chi-square {c['chi2']:.2f} "
+                     f"({'ok' if c['ok'] else 'REFUSED'}, limit {c['threshold']:.1f})")
     if h.get("stages_final"):
         lines.append("stages at the end: " + "; ".join(
             f"{k}: {'answering' if v['answering'] else 'NOT ANSWERING'}, {'idle' if v['idle'] else 'moving'}, "

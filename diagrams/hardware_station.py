@@ -54,7 +54,8 @@ LASER_KEYS = ("laser_a", "laser_b", "laser_c")
 
 
 def hardware_urls(scenario=None, urls: dict | None = None) -> dict:
-    """Device URLs: ``scenario.hardware`` overridden by ``urls``; every key required."""
+    """Device URLs: ``scenario.hardware`` overridden by ``urls``; every key required
+    (``check_distinct_urls``: each once)."""
     merged = dict(getattr(scenario, "hardware", None) or {})
     merged.update({k: v for k, v in (urls or {}).items() if v})
     unknown = sorted(set(merged) - set(HARDWARE_KEYS))
@@ -65,6 +66,20 @@ def hardware_urls(scenario=None, urls: dict | None = None) -> dict:
         raise ValueError(f"hardware: no URL for {', '.join(missing)} (set scenario.hardware.<key> or pass "
                          f"--motors URL --lasers URL URL URL --probe URL)")
     return {k: str(merged[k]) for k in HARDWARE_KEYS}
+
+
+def check_distinct_urls(urls: dict) -> None:
+    """Each device on its own port: one URL given for several devices (one laser URL three times
+    reads one sensor as three) is a ValueError naming the URL and the keys. Checked before the
+    devices open (``HardwareSession.open``, ``microcmm measure``), not when a station is built."""
+    seen: dict = {}
+    for k, v in urls.items():
+        if v:
+            seen.setdefault(str(v), []).append(k)
+    dup = {v: ks for v, ks in seen.items() if len(ks) > 1}
+    if dup:
+        raise ValueError("hardware: one URL given for several devices: " + "; ".join(
+            f"{v} for {', '.join(ks)}" for v, ks in dup.items()) + " (each device has its own port)")
 
 
 class TruthSource(LeafSystem):

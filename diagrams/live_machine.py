@@ -181,8 +181,8 @@ class SimMachine:
                 from diagrams.hardware_job import HardwareNotStarted, HardwareSession
 
                 self.session = HardwareSession(parts, run, self.open_timeout)
-                try:
-                    self.session.open()
+                try:  # the pre-flight (hw_interface/preflight.py): homed stages, probe, laser consistency
+                    self.session.open(preflight=dict(scenario=self.scenario, home=False, log=None, resume=False))
                 except HardwareNotStarted:
                     self.session.close(ok=False)
                     raise RuntimeError(f"the devices did not open: {self.session.cause}") from None

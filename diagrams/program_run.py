@@ -298,8 +298,8 @@ def run_program(program: Program, scenario: Scenario, out_dir=None, *, plant: st
     session = None
     if hardware:
         session = HardwareSession(parts, run, open_timeout)
-        try:
-            session.open()
+        try:  # the pre-flight (hw_interface/preflight.py): homed stages, probe, laser consistency
+            session.open(preflight=dict(scenario=sc, home=False, log=None, resume=bool(prior)))
         except HardwareNotStarted:
             session.close(ok=False)
             raise RuntimeError(f"the devices did not open: {session.cause}") from None

@@ -338,6 +338,25 @@ class EmulatorSet:
     truth: SimulatedMachine | None = None
     faults: str = ""
     urls: dict = field(default_factory=dict)
+    factories: dict = field(default_factory=dict)  # "zaber" | "lasers" | "probe" -> () -> a started emulator
+
+    def kill(self, which: str) -> None:
+        """Stop one emulator now (``"zaber"``, ``"lasers"`` or ``"probe"``): its ports close, as when a
+        device or its serial server dies; the simulated machine behind it runs on."""
+        getattr(self, which).stop()
+
+    def restart(self, which: str) -> None:
+        """Start a killed emulator again on the same simulated machine (new ports: ``urls`` updated).
+        The stages keep their reference (a serial link or server restarted, not a power cycle)."""
+        getattr(self, which).stop()
+        e = self.factories[which]()
+        setattr(self, which, e)
+        if which == "zaber":
+            self.urls["motors"] = e.url
+        elif which == "lasers":
+            self.urls.update(laser_a=e.urls[0], laser_b=e.urls[1], laser_c=e.urls[2])
+        else:
+            self.urls["probe"] = e.url
 
     def inject(self, spec: str) -> None:
         """Inject faults while running (targets zaber*, laser*, probe, as in ``parse_faults``)."""
@@ -380,7 +399,7 @@ def split_faults(spec) -> dict[str, dict]:
 
 def start_emulators(scenario, *, backed_by_sim: bool = True, faults=None, transport: str = "pty",
                     zaber_baudrate: float | None = 9600, max_tip_speed: float = 0.0,
-                    homed: bool = False) -> EmulatorSet:
+                    homed: bool = True) -> EmulatorSet:
     """Start the Zaber chain, three optoNCDT sensors and the probe line for ``scenario``.
 
     ``backed_by_sim``: the emulators share one ``SimulatedMachine`` (see the module
@@ -389,10 +408,12 @@ def start_emulators(scenario, *, backed_by_sim: bool = True, faults=None, transp
     are configured with the scenario's speed and acceleration and the lasers with the
     machine's measuring range. The set's ``truth`` is the ``SimulatedMachine`` (None
     with ideal backends): pass it to a hardware station built in this process (its
-    ``sim.`` ports). ``homed``: False (default) powers the stages up as real T-LSR300A do
+    ``sim.`` ports). ``homed``: True (default) starts the stages homed earlier in this
+    power cycle (reported = physical position: what the in-process ``--emulate`` shortcuts
+    of ``run``, ``serve`` and ``bench`` expect); False powers them up as real T-LSR300A do
     (not homed, each reporting the maximum range while its carriage is at the scenario's
-    initial height; ``hw_interface.zaber.emulator``); True: homed earlier in this power
-    cycle (reported = physical position).
+    initial height; ``hw_interface.zaber.emulator``), as ``microcmm emulate`` and
+    ``microcmm measure --emulate`` do unless told otherwise.
     """
     from analysis import kinematics
     from analysis.machine import load_machine
@@ -414,19 +435,29 @@ def start_emulators(scenario, *, backed_by_sim: bool = True, faults=None, transp
         laser_b = IdealLaserBackend([float(v) for v in r0])
         probe_b = IdealProbeBackend()
     started = []
-    try:
-        zaber = ZaberEmulator(stage_b, transport=transport, faults=parts["zaber"] or None,
-                              travel_m=float(st.z_max - st.z_min), max_speed_m_s=float(st.max_speed),
-                              speed_m_s=float(speed), accel_m_s2=float(accel),
-                              initial_positions_m=(z0 - st.z_min).tolist(), baudrate=zaber_baudrate,
-                              homed=homed).start()
-        started.append(zaber)
+
+    def make_zaber(homed=homed, faults=parts["zaber"] or None):
+        return ZaberEmulator(stage_b, transport=transport, faults=faults,
+                             travel_m=float(st.z_max - st.z_min), max_speed_m_s=float(st.max_speed),
+                             speed_m_s=float(speed), accel_m_s2=float(accel),
+                             initial_positions_m=(z0 - st.z_min).tolist(), baudrate=zaber_baudrate,
+                             homed=homed).start()
+
+    def make_lasers(faults=parts["laser"] or None):
         # Values leave in chunks every 8 ms (6 samples at 750 Hz) and the relay is polled every 2 ms:
         # the emulators share the GIL with the station, so fewer wake-ups keep the simulator on time.
-        lasers = OptoNcdtEmulator(laser_b, transport=transport, rate_hz=float(m.laser.rate), conversion=conv,
-                                  faults=parts["laser"] or None, chunk_period_s=0.008).start()
+        return OptoNcdtEmulator(laser_b, transport=transport, rate_hz=float(m.laser.rate), conversion=conv,
+                                faults=faults, chunk_period_s=0.008).start()
+
+    def make_probe(faults=parts["probe"] or None):
+        return ProbeLineEmulator(probe_b, faults=faults, poll_period_s=0.002).start()
+
+    try:
+        zaber = make_zaber()
+        started.append(zaber)
+        lasers = make_lasers()
         started.append(lasers)
-        probe = ProbeLineEmulator(probe_b, faults=parts["probe"] or None, poll_period_s=0.002).start()
+        probe = make_probe()
         started.append(probe)
     except BaseException:
         for e in started:
@@ -434,4 +465,6 @@ def start_emulators(scenario, *, backed_by_sim: bool = True, faults=None, transp
         raise
     urls = {"motors": zaber.url, "laser_a": lasers.urls[0], "laser_b": lasers.urls[1], "laser_c": lasers.urls[2],
             "probe": probe.url}
-    return EmulatorSet(zaber, lasers, probe, sim, faults=str(faults or ""), urls=urls)
+    factories = {"zaber": lambda: make_zaber(True, None), "lasers": lambda: make_lasers(None),
+                 "probe": lambda: make_probe(None)}
+    return EmulatorSet(zaber, lasers, probe, sim, faults=str(faults or ""), urls=urls, factories=factories)

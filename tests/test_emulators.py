@@ -123,7 +123,7 @@ def test_ideal_backend_uses_its_clock():
 @pytest.fixture(params=["pty", "tcp"])
 def zaber_port(request):
     with ZaberEmulator(transport=request.param, time_scale=200.0, initial_positions_m=(0.1, 0.1, 0.1),
-                       device_ids=(4001, 4002, 4003)) as emu:
+                       device_ids=(4001, 4002, 4003), homed=True) as emu:
         port = BinarySerial(emu.url, timeout=3.0)
         try:
             yield emu, port
@@ -171,12 +171,12 @@ def test_zaber_serial_broadcast_renumber_and_home(zaber_port):
 def test_zaber_serial_message_ids_and_move_tracking(zaber_port):
     emu, port = zaber_port
     dev = BinaryDevice(port, 3)
-    assert dev.send(40, 64).data == 64  # message-ID mode on
+    assert dev.send(40, 64).data == 64 | 128  # message-ID mode on (the home-status bit stays: homed)
     r = dev.send(BinaryCommand(3, 55, 1234, message_id=9))
     assert (r.data, r.message_id) == (1234, 9)
     r = dev.send(BinaryCommand(3, 20, 500_000, message_id=200))
     assert (r.command_number, r.data, r.message_id) == (20, 500_000, 200)
-    assert dev.send(BinaryCommand(3, 40, 16, message_id=1)).data == 16  # ids off, move tracking on
+    assert dev.send(BinaryCommand(3, 40, 16, message_id=1)).data == 16 | 128  # ids off, move tracking on (homed)
     port.write(3, 20, 0)
     seen = []
     while True:  # bounded: the move ends (about 0.5 s real at time_scale 200)
@@ -230,13 +230,15 @@ def test_zaber_partial_message_dropped_after_10_ms():
 
 
 def test_zaber_stall_fault_ends_move_early():
-    with ZaberEmulator(time_scale=200.0, faults="zaber2:stall_after_mm=2") as emu:
+    with ZaberEmulator(time_scale=200.0, faults="zaber2:stall_after_mm=2", homed=True) as emu:
         port = BinarySerial(emu.url, timeout=3.0)
         try:
             dev = BinaryDevice(port, 2)
             r = dev.move_abs(U.position_to_data(0.01))
             assert (r.command_number, r.data) == (20, U.position_to_data(0.002))  # stopped at the stall point
             assert dev.get_status() == 13
+            dev.stop()  # Stop acknowledges the stall: idle again
+            assert dev.get_status() == 0
         finally:
             port.close()
 

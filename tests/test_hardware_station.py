@@ -289,7 +289,7 @@ def test_message_ids_never_pair_a_poll_with_a_long_move():
     from hw_interface.zaber.emulator import ZaberEmulator
 
     # One device: every poll goes to the device whose Move is outstanding, so the ids wrap onto it.
-    with ZaberEmulator(n_devices=1, transport="pty", baudrate=None, speed_m_s=0.004,
+    with ZaberEmulator(homed=True, n_devices=1, transport="pty", baudrate=None, speed_m_s=0.004,
                        initial_positions_m=[0.1]) as emu:
         cfg = ZaberChainConfig(use_message_ids=True, poll_period_s=0.005, renumber_min_wait_s=0.1)
         with ZaberChain(emu.url, device_numbers=(1,), config=cfg) as chain:

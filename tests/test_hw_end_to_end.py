@@ -102,7 +102,7 @@ def test_dead_stage_mid_job_then_resume(tmp_path):
                 emu.inject("zaber2:mute")
 
         res = run_hardware_job(sc, out, urls=emu.urls, truth=emu.truth, progress=progress)
-        assert injected, "the fault was never injected"
+        assert injected, f"the fault was never injected: {res.mode} {res.fault}"
         assert not res.ok and res.mode == "FAULT"
         cause = res.report["hardware"]["cause"]
         assert "stage b (Zaber device 2)" in cause and emu.urls["motors"] in cause and "did not answer" in cause
@@ -140,7 +140,7 @@ FAULTS = [
     ("laser2:mute", 1.0, "laser b", "lasers"),
     ("zaber3:error=255", 1.0, "replied error 255", "motors"),
     ("zaber1:stall_after_mm=0.2", "start", "stage a (Zaber device 1)", "motors"),
-    ("laser1:no_target", "start", "laser a out of range: status 16370 (no object)", None),
+    ("laser1:no_target", 1.0, "laser a out of range: status 16370 (no object)", None),
     ("probe:spurious_at=0.0,spurious_ms=30", 1.0, "unexpected probe trigger", None),
 ]
 
@@ -202,7 +202,7 @@ def test_detection_time_of_dead_devices_in_the_job(tmp_path):
 def test_cli_emulate_hw_and_measure(tmp_path, capsys):
     from diagrams.cli import main
 
-    proc = subprocess.Popen([sys.executable, "-m", "diagrams.cli", "emulate", "--backed-by-sim", "--json",
+    proc = subprocess.Popen([sys.executable, "-m", "diagrams.cli", "emulate", "--backed-by-sim", "--homed", "--json",
                              "--duration", "60"], stdout=subprocess.PIPE, text=True)
     try:
         urls = json.loads(proc.stdout.readline())["urls"]
@@ -222,9 +222,13 @@ def test_cli_emulate_hw_and_measure(tmp_path, capsys):
         proc.terminate()
         proc.wait(10)
     assert main(["measure", "--out", str(tmp_path / "x")]) == 2  # --hardware is required
-    out = tmp_path / "m"
+    # emulated stages power up as real ones do: not homed, so measure refuses before anything moves
     rc = main(["measure", "--hardware", "--emulate", "--set", "plant=kinematic", "--set", "job.n_points=1",
-               "--out", str(out), "--quiet"])
+               "--out", str(tmp_path / "unhomed"), "--quiet"])
+    assert rc == 1 and "not homed" in capsys.readouterr().err
+    out = tmp_path / "m"
+    rc = main(["measure", "--hardware", "--emulate", "--emulate-homed", "--set", "plant=kinematic",
+               "--set", "job.n_points=1", "--out", str(out), "--quiet"])
     assert rc == 0
     with (out / "points.csv").open() as f:
         assert len(list(csv.DictReader(f))) == 1

@@ -24,7 +24,7 @@ def test_a_move_into_the_sphere_is_refused_and_nothing_moves(emu, capsys):
     wp, rb = sc.workpieces[0], load_machine(sc.machine).probe.stylus_ball_radius
     inside = (np.asarray(wp.position) + [0.0, 0.0, wp.radius + rb - 2.5e-3]) * 1e3  # 2.5 mm into the sphere
     before = _positions(emu)
-    rc = main(["hw", "--motors", emu.urls["motors"], "move", "--tip", *map(str, inside)])
+    rc = main(["hw", "--motors", emu.urls["motors"], "--probe", emu.urls["probe"], "move", "--tip", *map(str, inside)])
     err = capsys.readouterr().err
     assert rc == 2 and "into a workpiece" in err and "reference_sphere" in err, err
     np.testing.assert_allclose(_positions(emu), before, atol=1e-9)
@@ -46,7 +46,52 @@ def test_an_unreachable_pose_is_refused_naming_the_limit(emu, capsys, limit):
     assert hit, f"no solvable tip within the travel violates {limit}"
     tip = T[hit[0]]
     before = _positions(emu)
-    rc = main(["hw", "--motors", emu.urls["motors"], "move", "--tip", *map(str, tip * 1e3)])
+    rc = main(["hw", "--motors", emu.urls["motors"], "--probe", emu.urls["probe"], "move", "--tip", *map(str, tip * 1e3)])
     err = capsys.readouterr().err
     assert rc == 2 and "not a safe pose" in err and limit in err, err
     np.testing.assert_allclose(_positions(emu), before, atol=1e-9)
+
+
+def test_a_trigger_during_a_move_stops_every_stage(emu, capsys):
+    """A spurious trigger 0.2 s into a 5 mm move (1.25 s at 4 mm/s): the move stops, exit 1, the
+    stage short of its target."""
+    import threading
+    import time
+
+    before = _positions(emu)
+
+    def trigger_once_moving():
+        t_end = time.monotonic() + 30.0
+        while time.monotonic() < t_end and not emu.truth.stage_backend.is_moving(0):
+            time.sleep(0.005)
+        emu.inject("probe:spurious_at=0.2,spurious_ms=30")
+
+    th = threading.Thread(target=trigger_once_moving, daemon=True)
+    th.start()
+    try:
+        rc = main(["hw", "--motors", emu.urls["motors"], "--probe", emu.urls["probe"], "move", "--stage", "a",
+                   "--by", "5"])
+    finally:
+        th.join(35.0)
+        emu.clear_faults()
+    err = capsys.readouterr().err
+    assert rc == 1 and "probe triggered during the move" in err and "Stop sent to every stage" in err, err
+    moved = _positions(emu) - before
+    assert 0.0 < moved[0] < 4.0e-3, moved  # stopped well short of the 5 mm
+    np.testing.assert_allclose(moved[1:], 0.0, atol=1e-6)
+    main(["hw", "--motors", emu.urls["motors"], "--probe", emu.urls["probe"], "move", "--z",
+          *map(str, before * 1e3)])  # back for the other tests
+    capsys.readouterr()
+
+
+def test_a_move_needs_the_probe_and_homed_stages(capsys):
+    rc = main(["hw", "--motors", "/dev/null", "move", "--stage", "a", "--by", "1"])
+    assert rc == 2 and "needs --probe" in capsys.readouterr().err
+    sc = default_scenario()
+    with start_emulators(sc, backed_by_sim=True, homed=False) as e:
+        before = _positions(e)
+        rc = main(["hw", "--motors", e.urls["motors"], "--probe", e.urls["probe"], "move", "--stage", "a",
+                   "--by", "1"])
+        err = capsys.readouterr().err
+        assert rc == 2 and "not homed" in err, err
+        np.testing.assert_allclose(_positions(e), before, atol=1e-9)

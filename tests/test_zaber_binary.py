@@ -396,7 +396,7 @@ def test_error_replies_name_device_port_code_and_bytes(rig):
 
 
 def test_message_id_mode():
-    with ZaberEmulator(time_scale=200.0) as emu:
+    with ZaberEmulator(homed=True, time_scale=200.0) as emu:
         with _chain(emu, use_message_ids=True) as chain:
             assert all(s.mode & 64 for s in emu.stages)
             assert chain.move_absolute(2, 0.123) == pytest.approx(0.123, abs=MICROSTEP)
@@ -448,7 +448,7 @@ def test_silent_device_detected_within_half_a_second():
 
 
 def test_device_going_silent_during_a_move_fails_the_move_within_half_a_second():
-    with ZaberEmulator(time_scale=1.0) as emu, _chain(emu) as chain:
+    with ZaberEmulator(homed=True, time_scale=1.0) as emu, _chain(emu) as chain:
         result = {}
 
         def mover():
@@ -478,7 +478,7 @@ def test_error_fault_is_raised_with_device_port_and_code():
 
 
 def test_stalled_stage_is_reported():
-    with ZaberEmulator(time_scale=200.0) as emu, _chain(emu) as chain:
+    with ZaberEmulator(homed=True, time_scale=200.0) as emu, _chain(emu) as chain:
         emu.inject("zaber1:stall_after_mm=1")
         with pytest.raises(StageStalled) as e:
             chain.move_absolute(1, 0.005)
@@ -506,7 +506,7 @@ def test_corrupt_replies_name_device_port_and_bytes():
 
 def test_lost_bytes_never_give_a_wrong_position():
     """With random byte loss every answer is either exact or an error naming the port."""
-    with ZaberEmulator(time_scale=200.0, initial_positions_m=(0.011, 0.022, 0.033)) as emu, \
+    with ZaberEmulator(homed=True, time_scale=200.0, initial_positions_m=(0.011, 0.022, 0.033)) as emu, \
             _chain(emu, retries=0) as chain:  # the framer alone (retries: tests/test_zaber_link.py)
         emu.inject("zaber:drop=0.03,seed=7")
         truth = emu.positions_m()
@@ -539,7 +539,7 @@ def test_delayed_reply_times_out_then_is_reported_late():
 def test_stray_reply_of_an_abandoned_move_never_pairs_with_the_next_move():
     """Replies delayed 150 ms; the caller gives up on a move after 50 ms. Its reply still
     comes, after the next move was sent: it must not be taken as that move's reply."""
-    with ZaberEmulator(time_scale=200.0) as emu, _chain(emu, poll_period_s=None) as chain:
+    with ZaberEmulator(homed=True, time_scale=200.0) as emu, _chain(emu, poll_period_s=None) as chain:
         chain.move_absolute(1, 0.0)
         emu.inject("zaber1:delay_ms=150")
         with pytest.raises(DeviceTimeout):

@@ -46,7 +46,7 @@ def test_config_documents_timeouts_with_units():
 @pytest.mark.parametrize("transport", ["tcp", "rfc2217"])
 def test_reply_timeout_is_configurable_for_a_slow_link(transport):
     """Replies 350 ms late (a slow networked link): the default 0.2 s times out, 1 s works."""
-    with ZaberEmulator(transport=transport, time_scale=200.0) as emu:
+    with ZaberEmulator(homed=True, transport=transport, time_scale=200.0) as emu:
         with _chain(emu.url, poll_period_s=None) as chain:
             emu.inject("zaber:delay_ms=350")
             with pytest.raises(DeviceTimeout):
@@ -62,7 +62,7 @@ def test_reply_timeout_is_configurable_for_a_slow_link(transport):
 
 # ------------------------------------------------------------------ 2. resync and retries
 def test_lost_bytes_are_retried_and_counted():
-    with ZaberEmulator(time_scale=200.0, initial_positions_m=(0.011, 0.022, 0.033)) as emu, \
+    with ZaberEmulator(homed=True, time_scale=200.0, initial_positions_m=(0.011, 0.022, 0.033)) as emu, \
             _chain(emu.url, poll_period_s=None, retries=3) as chain:
         truth = emu.positions_m()
         emu.inject("zaber:drop=0.03,seed=3")
@@ -144,7 +144,7 @@ def test_message_id_mode_and_speed_are_restored_at_close():
 
 # ------------------------------------------------------------------ 5. T-LSR300A commands
 def test_emulator_answers_t_lsr300a_commands_through_the_driver():
-    with ZaberEmulator(time_scale=200.0) as emu, _chain(emu.url, poll_period_s=None) as chain:
+    with ZaberEmulator(homed=True, time_scale=200.0) as emu, _chain(emu.url, poll_period_s=None) as chain:
         assert [chain.device_id(d) for d in (1, 2, 3)] == [T_LSR300A_DEVICE_ID] * 3
         assert T_LSR300A_DEVICE_ID != 0
 
@@ -194,3 +194,21 @@ def test_emulator_powers_up_not_homed():
     with ZaberEmulator(time_scale=200.0) as emu, _chain(emu.url) as chain:
         assert not any(s.homed for s in chain.latest().stages)
         assert not any(s.mode & 128 for s in emu.stages)
+
+
+def test_emulator_powers_up_at_the_maximum_range_as_the_manual_states():
+    """A T-series stage at power-up reports the maximum range (Set Current Position cmd 45:
+    "when the power first comes on the position will default to the maximum range") and is not
+    homed (Set Home Status cmd 103: 0 on power-up or reset), wherever its carriage is; Home
+    gives the reference, Reset loses it again."""
+    with ZaberEmulator(time_scale=200.0, initial_positions_m=(0.011, 0.022, 0.033)) as emu, \
+            _chain(emu.url, poll_period_s=None) as chain:
+        assert [chain.position(d) for d in (1, 2, 3)] == pytest.approx([0.300] * 3, abs=1e-6)
+        assert emu.positions_m() == pytest.approx([0.011, 0.022, 0.033], abs=1e-9)  # the carriages did not move
+        chain.home([1])
+        assert chain.position(1) == pytest.approx(0.0, abs=1e-9) and chain.latest().stages[0].homed
+        assert chain.position(2) == pytest.approx(0.300, abs=1e-6) and not chain.latest().stages[1].homed
+    with ZaberEmulator(time_scale=200.0, initial_positions_m=(0.011, 0.022, 0.033), homed=True) as emu, \
+            _chain(emu.url, poll_period_s=None) as chain:
+        assert [chain.position(d) for d in (1, 2, 3)] == pytest.approx([0.011, 0.022, 0.033], abs=1e-6)
+        assert all(s.homed for s in chain.latest().stages)

@@ -30,6 +30,9 @@ def register(sub) -> None:
     p.add_argument("--transport", choices=("pty", "tcp"), default="pty", help="Zaber and laser transport (default pty)")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds (default: run "
                    "until interrupted)")
+    p.add_argument("--homed", action="store_true",
+                   help="start the stages homed (as after a homing earlier in this power cycle); default: as a "
+                   "real T-LSR300A powers up, not homed and reporting the maximum range")
     p.add_argument("--json", action="store_true", help="print the URLs as one JSON line")
     add_scenario_args(p)
     p.set_defaults(func=run_emulate)
@@ -42,7 +45,7 @@ def run_emulate(args) -> int:
     scenario = scenario_from_args(args)
     parse_faults(args.faults)  # a bad spec is a ValueError (exit 2) before anything starts
     emu = start_emulators(scenario, backed_by_sim=args.backed_by_sim, faults=args.faults,
-                          transport=args.transport)
+                          transport=args.transport, homed=args.homed)
     try:
         guard = TermAsInterrupt().__enter__()
         u = emu.urls
@@ -51,7 +54,8 @@ def run_emulate(args) -> int:
                   flush=True)
         else:
             print(f"emulators running ({'backed by the simulated machine' if args.backed_by_sim else 'ideal backends'}"
-                  f"{', faults ' + args.faults if args.faults else ''}):")
+                  f"{', faults ' + args.faults if args.faults else ''}; stages "
+                  f"{'homed' if args.homed else 'as powered up: not homed'}):")
             print(f"  motors   {u['motors']}   (Zaber Binary, 9600 8N1, devices 1-3 = stages a, b, c)")
             for k in ("laser_a", "laser_b", "laser_c"):
                 print(f"  {k}  {u[k]}   (optoNCDT 1302, 750 Hz)")

@@ -4,7 +4,14 @@ Jog and inspect a machine (the manual controls of the thesis's UI), in
 millimetres. Only the devices an action needs must be given. Pyserial URLs: a
 device (``/dev/ttyUSB0``), a pseudo-terminal (``/dev/pts/N``),
 ``socket://127.0.0.1:PORT`` or ``rfc2217://127.0.0.1:PORT``. Exit codes: 0 ok,
-1 a device failed (the reason is printed), 2 invalid input.
+1 a device failed or the probe triggered during a motion (the reason is printed), 2 invalid
+input or a refused move.
+
+``move`` refuses unhomed stages, checks the target and the way to it as a job does, and
+needs ``--probe``: a trigger during the move sends Stop to every stage
+(``hw_interface.preflight.watched_motion``). ``home`` of all three stages with ``--lasers``
+homes in the order ``hw_interface.preflight`` finds safest and prints what it checked.
+Moves go to the stages directly, not through the command executor (systems/executor.py).
 """
 from __future__ import annotations
 
@@ -34,7 +41,7 @@ def register(sub) -> None:
     a.add_argument("--stage", choices=("a", "b", "c", "all"), default="all")
     a.set_defaults(hw_action=_hw_home)
     a = acts.add_parser("move", help="move stages: --to / --by (one stage or all), --z (three heights) "
-                        "or --tip (the probe tip, by inverse kinematics)")
+                        "or --tip (the probe tip, by inverse kinematics); needs --probe (a trigger stops the move)")
     a.add_argument("--stage", choices=("a", "b", "c", "all"), default="all")
     g = a.add_mutually_exclusive_group(required=True)
     g.add_argument("--to", type=float_arg(), metavar="MM", help="absolute pivot height z [mm]")
@@ -42,6 +49,8 @@ def register(sub) -> None:
     g.add_argument("--z", type=float_arg(), nargs=3, metavar=("ZA", "ZB", "ZC"), help="three pivot heights [mm]")
     g.add_argument("--tip", type=float_arg(), nargs=3, metavar=("X", "Y", "Z"), help="probe tip (ball centre) [mm]")
     a.add_argument("--speed", type=float_arg(0.0, lo_open=True, unit="mm/s"), default=None, metavar="MM_S", help="set the stages' speed first [mm/s]")
+    a.add_argument("--unwatched", action="store_true",
+                   help="move without --probe (no stop on a trigger: only with the stylus removed)")
     a.set_defaults(hw_action=_hw_move)
     a = acts.add_parser("read", help="average laser readings; legs and the tip they give")
     a.add_argument("--samples", type=int_arg(1, 10**6), default=75, help="samples to average at 750 Hz (default 75 = 0.1 s)")
@@ -198,13 +207,37 @@ def _hw_status(args, machine, scenario=None) -> int:
 
 
 def _hw_home(args, machine, scenario=None) -> int:
+    """Home stages. All three: in the order ``hw_interface.preflight`` finds safest from the poses
+    the lasers allow (given --lasers; it prints what it checked), else a, b, c one at a time;
+    with --probe a trigger stops every stage."""
+    from hw_interface import preflight as PF
+
     dev = _Devices(args, machine, need=("motors",)).open()
     try:
         devs = _stages_arg(args.stage)
-        print(f"homing stage(s) {', '.join(LEGS[d - 1] for d in devs)} ...", flush=True)
-        pos = dev.chain.home(devs)
-        for d, p in zip(devs, pos):
-            print(f"  {LEGS[d - 1]}: home, z {1e3 * (machine.stage.z_min + p):.4f} mm")
+        if dev.probe is not None and dev.probe.latest().triggered:
+            raise UserError("the probe is triggered: free the stylus before homing (nothing moved)")
+        if len(devs) == 3 and dev.lasers is not None:
+            r, _ = _read_lasers(dev, 75)
+            plan = PF.homing_plan_from_lasers(machine, r, tuple(scenario.workpieces) if scenario is not None else ())
+            print(f"homing plan: {plan.describe()}; checked:")
+            for line in plan.checked:
+                print(f"  {line}")
+            if not plan.safe:
+                raise UserError("no usable homing order (nothing moved)")
+        else:
+            plan = PF.HomingPlan(tuple((LEGS[d - 1],) for d in devs), False,
+                                 ["no check: the pose is unknown without --lasers" if len(devs) == 3 else
+                                  "one stage: no order to choose"], 0)
+            print(f"homing stage(s) {', '.join(LEGS[d - 1] for d in devs)} one at a time "
+                  f"({plan.checked[0]}{'' if dev.probe is not None else '; no --probe: a trigger does not stop it'})")
+        try:
+            PF.execute_homing(dev.chain, plan, dev.probe, log=lambda line: print(f"  {line}", flush=True))
+        except PF.TriggeredDuringMove as e:
+            print(f"microcmm hw home: {e}", file=sys.stderr)
+            return 1
+        for d in devs:
+            print(f"  {LEGS[d - 1]}: home, z {1e3 * (machine.stage.z_min + dev.chain.position(d, timeout=1.0)):.4f} mm")
     finally:
         dev.close()
     return 0
@@ -216,9 +249,18 @@ def _hw_move(args, machine, scenario=None) -> int:
     not triggered. Nothing moves when a check fails."""
     from analysis import kinematics as K
     from analysis.transit import move_clearance
+    from hw_interface import preflight as PF
+
     st = machine.stage
+    if args.probe is None and not args.unwatched:
+        raise UserError("hw move needs --probe: a trigger during the move stops it (or --unwatched, with the "
+                        "stylus removed)")
     dev = _Devices(args, machine, need=("motors",)).open()
     try:
+        unhomed = [LEGS[i] for i, s in enumerate(dev.chain.latest().stages) if not s.homed]
+        if unhomed:
+            raise UserError(f"stage(s) {', '.join(unhomed)} not homed: their positions mean nothing (a stage reports "
+                            f"its maximum range at power-up); home first: microcmm hw ... home (nothing moved)")
         z_now = dev.heights()
         devs = _stages_arg(args.stage)
         target = z_now.copy()
@@ -257,7 +299,13 @@ def _hw_move(args, machine, scenario=None) -> int:
             dev.chain.set_speed(devs, args.speed * 1e-3)
         print("moving " + ", ".join(f"{LEGS[d - 1]} {z_now[d - 1] * 1e3:.4f} -> {target[d - 1] * 1e3:.4f} mm"
                                     for d in devs) + " ...", flush=True)
-        final = dev.chain.move_absolute_many({d: target[d - 1] - st.z_min for d in devs})
+        reqs = [dev.chain.send_move_absolute(d, target[d - 1] - st.z_min) for d in devs]
+        timeout = max(dev.chain.motion_timeout(d, abs(target[d - 1] - z_now[d - 1])) for d in devs)
+        try:
+            final = PF.watched_motion(dev.chain, reqs, dev.probe, timeout)
+        except PF.TriggeredDuringMove as e:
+            print(f"microcmm hw move: {e}", file=sys.stderr)
+            return 1
         for d, p in zip(devs, final):
             print(f"  {LEGS[d - 1]}: z {1e3 * (st.z_min + p):.4f} mm")
         _print_tip(machine, dev.heights())

@@ -2,7 +2,9 @@
 
 The job of ``microcmm simulate`` on the machine, in real time (``--resume``
 continues from the points already in DIR/points.csv; ``--emulate`` runs it
-against in-process emulators backed by the simulation). Exit codes: 0 every
+against in-process emulators backed by the simulation). Before anything moves the
+stages must be homed (``--home`` homes them first, in a checked order) and the lasers
+must agree with the stages and the kinematics (``hw_interface/preflight.py``). Exit codes: 0 every
 point measured, 1 the job faulted or a device failed (the reason is printed),
 2 invalid input.
 """
@@ -29,15 +31,25 @@ def register(sub) -> None:
     p.add_argument("--emulate", action="store_true",
                    help="start emulators backed by the simulation in this process and measure through them")
     p.add_argument("--faults", default=None, metavar="SPEC", help="with --emulate: faults to inject")
+    p.add_argument("--home", action="store_true",
+                   help="home unhomed stages first, in the order the pre-flight check finds safest (it says what it "
+                   "checked), watching the probe; without it unhomed stages are refused")
+    p.add_argument("--emulate-homed", action="store_true",
+                   help="with --emulate: start the emulated stages homed (as after a homing earlier in this power "
+                   "cycle); default: as real stages power up, not homed")
     p.add_argument("--timeout", type=timeout_arg(), default=5.0, metavar="S", help="open/handshake timeout per device [s]")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.set_defaults(func=run_measure)
 
 
 
+def _log(line: str) -> None:
+    print(f"  {line}", file=sys.stderr, flush=True)
+
+
 def run_measure(args) -> int:
     from diagrams.hardware_job import run_hardware_job
-    from diagrams.hardware_station import hardware_urls
+    from diagrams.hardware_station import check_distinct_urls, hardware_urls
 
     if not args.hardware:
         raise UserError("measure runs the job on the machine: give --hardware (for a simulation use "
@@ -51,12 +63,14 @@ def run_measure(args) -> int:
 
         if urls:
             raise UserError("--emulate starts its own emulators: do not give --motors/--lasers/--probe")
-        emu = start_emulators(scenario, backed_by_sim=True, faults=args.faults)
+        emu = start_emulators(scenario, backed_by_sim=True, faults=args.faults, homed=args.emulate_homed)
         urls = dict(emu.urls)
     elif args.faults:
         raise UserError("--faults needs --emulate (or pass it to 'microcmm emulate')")
+    elif args.emulate_homed:
+        raise UserError("--emulate-homed needs --emulate")
     try:
-        hardware_urls(scenario, urls)
+        check_distinct_urls(hardware_urls(scenario, urls))
     except ValueError as e:
         raise UserError(str(e)) from None
     last = {"n": -1, "mode": ""}
@@ -78,7 +92,8 @@ def run_measure(args) -> int:
     try:
         with TermAsInterrupt():
             res = run_hardware_job(scenario, args.out, urls=urls, resume=args.resume, progress=progress,
-                                   open_timeout=args.timeout, truth=emu.truth if emu is not None else None)
+                                   open_timeout=args.timeout, truth=emu.truth if emu is not None else None,
+                                   home=args.home, log=None if args.quiet else _log)
     finally:
         if emu is not None:
             emu.stop()

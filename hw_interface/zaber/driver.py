@@ -623,6 +623,10 @@ class ZaberChain(SerialDevice):
             return (devices,)
         return tuple(devices)
 
+    def motion_timeout(self, device: int, distance_m: float | None) -> float:
+        """Time allowed for a motion of ``distance_m`` (None: the whole travel) at the device's speed [s]."""
+        return self._motion_timeout(device, distance_m)
+
     def _motion_timeout(self, device: int, distance_m: float | None) -> float:
         with self._lock:
             st = self._devices[device]

@@ -7,6 +7,16 @@ Position, Echo, Return Setting, Renumber, errors 20/21/22/42/43/53/64, optional 
 tracking and message-ID mode), travel 300 mm. Both directions of the line are paced at
 9600 baud (`baudrate`).
 
+Power-up (``homed=False``, the default) is that of a real T-series stage: the home status
+(bit 7 of the device mode, Set Home Status cmd 103) is 0 "on power-up or reset", and "when
+the power first comes on the position will default to the maximum range" (Zaber T-Series
+command reference, Set Current Position cmd 45, firmware 5.xx): every stage reports
+``travel_m`` whatever its carriage's physical position (``initial_positions_m``). Moves are
+then refused (error 20) where the physical position would leave the travel, as the
+device's own range check does; Home (or Set Current Position) gives the reference and sets
+the home status. ``homed=True``: the stages were homed earlier in this power cycle
+(reported = physical position, home status 1), e.g. a machine homed before a job.
+
 The mechanics are a pluggable `StageBackend`: `IdealStageBackend` (exact trapezoids,
 `TrapezoidalAxis`) by default, or the simulated machine's stages
 (`hw_interface.sim_backends`). Transports, fault targets `zaber` / `zaberK` and their
@@ -175,6 +185,7 @@ class _EmuStage:
     settings: dict = None  # other Return Setting values (command -> data)
     offset_data: int = 0  # reported position = physical position - offset (Set Current Position)
     stored: list = None  # Store Current Position slots (reported microsteps)
+    powered: bool = False  # past its power-up (a Reset loses the reference again)
 
 
 class ZaberEmulator(ChannelFaults, Worker):
@@ -205,6 +216,7 @@ class ZaberEmulator(ChannelFaults, Worker):
         renumber_delay_s: float = 0.1,  # real time until renumber replies (real device about 0.5 s)
         inter_byte_timeout_s: float = 0.010,  # partial commands older than this are dropped
         exclusive: bool = True,  # refuse a second client on the socket transports
+        homed: bool = False,  # False: a real stage's power-up (not homed, reporting the maximum range)
     ):
         super().__init__()
         self.clock = EmulatedClock(time_scale)
@@ -221,8 +233,10 @@ class ZaberEmulator(ChannelFaults, Worker):
         self._defaults = (units.speed_to_data(speed_m_s), units.accel_to_data(accel_m_s2), initial_mode)
         self.stages = [_EmuStage(i, numbers[i], ids[i], initial_mode, self._defaults[0], self._defaults[1])
                        for i in range(n_devices)]
+        self.homed_at_start = bool(homed)
         for st in self.stages:
             self._reset_settings(st)
+            self._power_up(st)
         # One client at a time: a second client on a socket is refused at connect; on a pty the
         # drivers' exclusive open (flock) refuses it (a pty cannot refuse an open itself without
         # breaking the first client's line).
@@ -300,6 +314,17 @@ class ZaberEmulator(ChannelFaults, Worker):
                        46: self.max_position_data, 47: 0, 48: 0, 49: 0}
         st.stored = [0] * N_STORED_POSITIONS
 
+    def _power_up(self, s: _EmuStage) -> None:
+        """A stage's position reference at power-up or Reset: reported = the maximum range, not
+        homed (module docstring); with ``homed_at_start`` at power-up: reported = physical, homed."""
+        if self.homed_at_start and not s.powered:
+            s.offset_data = 0
+            s.mode |= self.mode_bits.home_status
+        else:
+            s.offset_data = self.units.position_to_data(self.backend.position(s.axis)) - self.max_position_data
+            s.mode &= ~self.mode_bits.home_status
+        s.powered = True
+
     def _ids(self, s: _EmuStage) -> bool:
         return bool(s.mode & self.mode_bits.message_ids)
 
@@ -367,7 +392,7 @@ class ZaberEmulator(ChannelFaults, Worker):
             self.backend.stop(s.axis, math.inf)
             s.pending, s.stalled, s.stall_armed = None, False, False
             s.speed_data, s.accel_data, s.mode = self._defaults
-            s.offset_data = 0
+            self._power_up(s)  # the position is lost: the maximum range, not homed
         elif cmd == C.HOME:
             s.offset_data = 0
             self._start_motion(s, C.HOME, mid, 0.0)
@@ -405,6 +430,7 @@ class ZaberEmulator(ChannelFaults, Worker):
         elif cmd == C.STOP:
             self.backend.stop(s.axis, u.data_to_accel(s.accel_data))
             s.pending, s.stall_armed = (C.STOP, mid), False
+            s.stalled = False  # a Stop acknowledges a stall: the device is idle once it has stopped
         elif cmd == C.SET_DEVICE_MODE:
             if not 0 <= data < (1 << 16):
                 self._reply(s, C.ERROR, 40, mid, now)
@@ -436,6 +462,7 @@ class ZaberEmulator(ChannelFaults, Worker):
                 self._reply(s, C.ERROR, 45, mid, now)
                 return
             s.offset_data = self.units.position_to_data(self.backend.position(s.axis)) - data
+            s.mode |= self.mode_bits.home_status  # "set to 1 ... when the position is set using command #45"
             self._reply(s, cmd, data, mid, now)
         elif cmd == C.STORE_CURRENT_POSITION:
             if not 0 <= data < N_STORED_POSITIONS:

@@ -13,6 +13,7 @@ meshcat: false
 initial_heights: []
 components:
   ideal: false
+  stage_backlash: false   # an encoder reads the carriage itself: the screw's play does not enter the reading
 devices:
   motors:
     scale_error: 3.0e-7         # 0.1 um over the 300 mm travel (Table 7 z_i +-0.1 um)

@@ -224,7 +224,13 @@ class HardwareSession:
             self.checks["stall_acknowledged"] = [PF.LEGS[d - 1] for d in stalled]
             if log is not None:
                 log(f"stage(s) {names} reported the stall of the interrupted run: Stop sent (acknowledged)")
-        weights = J.station_weights(scenario, m, _PREFLIGHT_SAMPLES)
+        # the devices' real error sources, whatever the scenario's components say: an "ideal" scenario
+        # on the hardware path still reads 14-bit lasers and microstepped stages over the wire
+        import dataclasses
+
+        from diagrams.scenario import ComponentModels
+
+        weights = J.station_weights(dataclasses.replace(scenario, components=ComponentModels()), m, _PREFLIGHT_SAMPLES)
         unhomed = [PF.LEGS[i] for i, st in enumerate(chain.latest().stages) if not st.homed]
         self.checks["homed_at_open"] = not unhomed
         if unhomed and not home:

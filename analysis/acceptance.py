@@ -573,8 +573,11 @@ def evaluate_e0(layout: E0Layout, centres, mpe: MPE, u=0.0, ball_radius: float |
 
 
 def run_e0(layout: E0Layout, measure, mpe: MPE, u=0.0, ball_radius: float | None = None,
-           align: bool = True) -> E0Result:
+           align: bool = True, per_position: bool = False) -> E0Result:
     """E0 with ``measure(nominal ball centres (N, 3), approach directions (N, 3)) -> measured centres (N, 3)``.
+
+    ``per_position``: ``measure(p)`` gives position p's measure callable instead (a model that
+    needs the gauge where it is, e.g. the virtual CMM's surface).
 
     ``measure`` is called per position (the gauge is moved between positions): with ``align``
     first with ``alignment_touches``, then with the touches placed by ``aligned_touches``;
@@ -584,15 +587,16 @@ def run_e0(layout: E0Layout, measure, mpe: MPE, u=0.0, ball_radius: float | None
     mt = np.full((len(layout.touch_contacts), 3), np.nan)
     dt = layout.touch_directions.copy()
     for p in range(len(layout.positions)):
+        measure_p = measure(p) if per_position else measure
         t = layout.touches_of(p)
         c, d = layout.touch_contacts[t], layout.touch_directions[t]
         if align:
             ca, da = alignment_touches(layout, p)
-            ma = np.asarray(measure(ca, da), float).reshape(-1, 3)
+            ma = np.asarray(measure_p(ca, da), float).reshape(-1, 3)
             if not np.all(np.isfinite(ma)):
                 continue
             c, d = aligned_touches(layout, p, ma)
-        m = np.asarray(measure(c, d), float).reshape(-1, 3)
+        m = np.asarray(measure_p(c, d), float).reshape(-1, 3)
         if m.shape != c.shape:
             raise ValueError(f"measure returned {m.shape} points for {c.shape[0]} touches")
         mt[t] = m

@@ -573,3 +573,51 @@ def plot_probing(pr: A.ProbingResult, path) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
+
+
+def fast_acceptance(scenario: Scenario, mpe: A.MPE, *, lengths=None, repetitions: int = 3, orientations=None,
+                    sphere_radius: float = 1e-3, align: bool = True, seed: int = 0) -> dict:
+    """The same E0 and probing tests on the virtual CMM (``analysis/virtual_cmm.py``), in seconds.
+
+    The scenario's twin (its as-built deviations from the controller's preset and its
+    devices' own systematic draws, ``virtual_cmm.twin_devices``) measures the layout's
+    touches without time stepping; each touch's random parts are drawn with ``seed``.
+    No transits, so no per-move drift: the diagram's run adds that. Returns the report
+    dict: the E0 summary and table rows, the probing figures, the wall time.
+    """
+    from analysis import virtual_cmm as V
+    from analysis.identification import pack
+    from diagrams.job import resolve_estimator, station_weights
+    from diagrams.scenario import twin_machine
+
+    t0 = time.perf_counter()
+    machine = load_machine(scenario.machine)
+    job = scenario.job.validate()
+    rb_fit = ball_radius_for(scenario, machine)
+    dev = pack(twin_machine(scenario)) - pack(machine)  # the twin, seen from the controller's preset
+    model = V.device_model(scenario, machine)
+    devices = V.twin_devices(model, scenario.random_seed)
+    weights = station_weights(scenario, machine, job.n_average)
+    est = resolve_estimator(job)
+    rng = np.random.default_rng(seed)
+
+    def measure_on(workpieces):
+        sdf = V.scene_sdf(workpieces)
+
+        def measure(c, d):
+            m = V.measure(machine, dev[None], c, d, model, rng, devices=devices, surface=sdf, estimator=est,
+                          weights=weights)
+            return m.measured[0]
+        return measure
+
+    layout = A.e0_layout(machine, lengths=lengths, repetitions=repetitions, orientations=orientations,
+                         sphere_radius=sphere_radius, shared_start=True)
+    e0 = A.run_e0(layout, lambda p: measure_on(gauge_workpieces(layout.positions[p])), mpe, 0.0, rb_fit,
+                  align=align, per_position=True)
+    sphere = next(w for w in scenario.workpieces if w.name == job.workpiece)
+    probing = A.run_probing(np.asarray(sphere.position, float), float(sphere.radius), rb_fit, measure_on([sphere]))
+    return {"path": "virtual CMM (analysis/virtual_cmm.py): the twin's geometry and device draws, no time stepping",
+            "controller_preset": scenario.machine, "as_built": as_built_report(scenario),
+            "e0": e0.summary(), "e0_rows": e0.rows(),
+            "probing": {"P_FORM_Sph_1x25_um": probing.p_form * 1e6, "P_SIZE_Sph_1x25_um": probing.p_size * 1e6},
+            "wall_time_s": time.perf_counter() - t0}

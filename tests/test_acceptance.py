@@ -5,6 +5,7 @@ twin's diagram), diagrams/cli/acceptance.py (``microcmm acceptance``).
 """
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
@@ -315,3 +316,16 @@ def test_cli_bad_input_one_line_before_motion(args, message, capsys, tmp_path):
     assert rc == 2
     assert len(err.splitlines()) == 1 and message in err, err
     assert not out.exists()  # nothing was written, nothing moved
+
+
+def test_fast_path_acceptance_agrees_with_the_closed_forms_and_fails_an_as_built_twin(tmp_path, capsys):
+    """The virtual CMM runs the same layout: exact with ideal devices, hundreds of um off on a Table-6 twin."""
+    from diagrams.cli import main
+
+    assert main(["acceptance", "--fast", "--ideal", "--out", str(tmp_path / "ideal")]) == 0
+    rep = json.loads((tmp_path / "ideal" / "report_fast.json").read_text())
+    assert rep["e0"]["measured"] == 105 and rep["e0"]["max_abs_error_um"] < 1e-3
+    assert abs(rep["probing"]["P_SIZE_Sph_1x25_um"]) < 1e-3
+    assert main(["acceptance", "--fast", "--set", "as_built.budget=table6", "--out", str(tmp_path / "twin")]) == 1
+    rep = json.loads((tmp_path / "twin" / "report_fast.json").read_text())
+    assert rep["e0"]["max_abs_error_um"] > 50 and rep["e0"]["verdict"] == "fail"

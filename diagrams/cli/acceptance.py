@@ -61,6 +61,9 @@ def register(sub) -> None:
                    help="with --hardware: sim-backed emulators holding each run's workpieces, in this process")
     p.add_argument("--timeout", type=float, default=5.0, metavar="S", help="open/handshake timeout per device [s]")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.add_argument("--fast", action="store_true",
+                   help="the same tests on the virtual CMM (analysis/virtual_cmm.py: the twin's geometry and device "
+                        "draws, no time stepping): seconds instead of minutes; writes --out/report_fast.json")
     p.set_defaults(func=run)
 
 
@@ -136,10 +139,33 @@ def settings(args):
     return scenario, mpe, lengths, reps, positions
 
 
+def _run_fast(args, scenario, mpe, lengths, reps, positions) -> int:
+    import json
+    from pathlib import Path
+
+    from diagrams.acceptance import fast_acceptance
+
+    if args.hardware:
+        raise UserError("--fast runs on the virtual CMM: it has no --hardware")
+    rep = fast_acceptance(scenario, mpe, lengths=lengths, repetitions=reps, orientations=positions,
+                          align=not args.no_align)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "report_fast.json").write_text(json.dumps(rep, indent=2, default=float))
+    e = rep["e0"]
+    print(f"virtual CMM, {scenario.machine}: E0 {e['measured']} lengths, max |E| {e['max_abs_error_um']:.3f} um "
+          f"({e['max_error_over_mpe']:.2f} x MPE), pass {e['passed']}, fail {e['failed']}: {e['verdict'].upper()}; "
+          f"P_FORM.Sph.1x25 {rep['probing']['P_FORM_Sph_1x25_um']:.3f} um, P_SIZE.Sph.1x25 "
+          f"{rep['probing']['P_SIZE_Sph_1x25_um']:.3f} um ({rep['wall_time_s']:.2f} s) -> {out / 'report_fast.json'}")
+    return 0 if e["verdict"] == "pass" else 1
+
+
 def run(args) -> int:
     from diagrams.acceptance import run_acceptance
 
     scenario, mpe, lengths, reps, positions = settings(args)
+    if args.fast:
+        return _run_fast(args, scenario, mpe, lengths, reps, positions)
     urls = urls_from_args(args)
     if (urls or args.emulate) and not args.hardware:
         raise UserError("--motors/--lasers/--probe/--emulate need --hardware")

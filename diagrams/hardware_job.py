@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import copy
 import csv
+import dataclasses
 import math
 import os
 import time
@@ -19,6 +20,7 @@ import numpy as np
 from diagrams import job as J
 from diagrams import run_folder as RF
 from diagrams.hardware_station import check_distinct_urls, hardware_urls
+from diagrams.scenario import ComponentModels
 from hw_interface import preflight as PF
 from hw_interface.adapter_base import HardwareFault
 from hw_interface.optoncdt.driver import LaserError
@@ -226,10 +228,6 @@ class HardwareSession:
                 log(f"stage(s) {names} reported the stall of the interrupted run: Stop sent (acknowledged)")
         # the devices' real error sources, whatever the scenario's components say: an "ideal" scenario
         # on the hardware path still reads 14-bit lasers and microstepped stages over the wire
-        import dataclasses
-
-        from diagrams.scenario import ComponentModels
-
         weights = J.station_weights(dataclasses.replace(scenario, components=ComponentModels()), m, _PREFLIGHT_SAMPLES)
         unhomed = [PF.LEGS[i] for i, st in enumerate(chain.latest().stages) if not st.homed]
         self.checks["homed_at_open"] = not unhomed

@@ -125,6 +125,10 @@ def test_goto_speed_drives_transit_time(twin):
               f"(ratio {durations[1.5] / durations[3.0]:.3f})")
         assert durations[3.0] >= chord / 3.0  # never faster than asked
         assert 1.8 < durations[1.5] / durations[3.0] < 2.1
+        # closed form: T(v) = L / v + c (path L >= chord, c the positioning after it), so halving the speed
+        # adds exactly L / 3 mm/s; a speed that did not reach the stages would add nothing
+        added = durations[1.5] - durations[3.0]
+        assert 0.95 * chord / 3.0 < added < 1.3 * chord / 3.0, added
         # Out of range: clamped with the warning 0504 (and the server's error state is not entered)
         r = c.transaction("00050 SetProp(Tool.GoToPar.Speed(500))")
         assert [e[:2] for e in _errors(r)] == [(1, 504)]

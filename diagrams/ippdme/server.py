@@ -302,7 +302,9 @@ class DmeSession:
         for q in keep:
             self._q.put(q)
         end = time.monotonic() + 10.0
-        while self._running_cid is not None and time.monotonic() < end:  # its error goes out first
+        # The running command's error and its % go out before AbortE's % (the NIST order): wait for the
+        # worker to finish it, not only for its executor command (that ends before its reply is sent).
+        while self._current is not None and time.monotonic() < end:
             time.sleep(0.01)
         self._fault_seen = self.m.snapshot().fault
 

@@ -144,7 +144,7 @@ def _move_samples(z0, z1, strategy: str, speed: float = 4e-3, accel: float = 0.0
 
 
 def safe_waypoints(machine: Machine, start_z, waypoints, centre, keep_out: float, strategy: str,
-                   max_depth: int = 6, clearance=None):
+                   max_depth: int = 6, clearance=None, first_failure: bool = False):
     """Subdivide waypoint moves until every sampled tip stays ``keep_out`` from ``centre``.
 
     With ``clearance`` (a function of the sampled ``kinematics.Pose`` -> (N,) distances
@@ -155,7 +155,9 @@ def safe_waypoints(machine: Machine, start_z, waypoints, centre, keep_out: float
     ``start_z``: stage heights at the start. Returns (waypoints (K', 3), min distance
     found [m], reason: "" or why a segment could not be made safe / reached).
     Straight lines in tip space between waypoints; each move is checked with
-    the stage motion the controller will make (``_move_samples``).
+    the stage motion the controller will make (``_move_samples``). ``first_failure``: return at the
+    first move still unsafe at ``max_depth`` (the path is then unsafe whatever follows; its distance
+    is that move's, not the smallest of all), instead of subdividing every later move too.
     """
     c = np.asarray(centre, float)
     wps = [np.asarray(w, float) for w in waypoints]
@@ -193,6 +195,8 @@ def safe_waypoints(machine: Machine, start_z, waypoints, centre, keep_out: float
             continue
         min_d = min(min_d, dmin)
         out.append(w)
+        if first_failure and dmin < limit:
+            return np.array(out), float(min_d), ""
         zs = zw
         prev_tip = w
     return np.array(out), float(min_d), ""
@@ -258,17 +262,19 @@ def plan_transit(machine: Machine, job, scene, z, here, pre, start=None, near=No
             lead, here, z = [away], away, plan.z
     reasons = []
     for c, path in candidates(here):
-        wps, dmin, why = safe_waypoints(machine, z, path, c, 0.0, job.transit_moves, clearance=clearance)
+        wps, dmin, why = safe_waypoints(machine, z, path, c, 0.0, job.transit_moves, clearance=clearance,
+                                        first_failure=True)
         if not why and start is not None:
             zpre = K.inverse(machine, wps[-1][None]).z[0]
-            last, dmin2, why = safe_waypoints(machine, zpre, [start], c, 0.0, job.controller, clearance=clearance)
+            last, dmin2, why = safe_waypoints(machine, zpre, [start], c, 0.0, job.controller, clearance=clearance,
+                                              first_failure=True)
             wps, dmin = np.vstack([wps, last]), min(dmin, dmin2)
         if why:
             reasons.append(why)
             continue
         if not scene or dmin >= 0.0:
             return np.vstack(lead + [wps]) if lead else wps
-        reasons.append(f"the stylus would come {(margin - dmin) * 1e3:.3f} mm closer than its keep-out margin "
+        reasons.append(f"the stylus would come at least {(margin - dmin) * 1e3:.3f} mm closer than its keep-out margin "
                        f"({margin * 1e3:.3f} mm) to a workpiece")
     goal = pre * 1e3
     raise ValueError(f"no safe path to ({goal[0]:.4f}, {goal[1]:.4f}, {goal[2]:.4f}) mm: " + "; ".join(reasons))

@@ -359,4 +359,34 @@ def program_benchmarks(n_points: int = 5) -> dict:
         out["program_sim_time_s"] = res.sim_time
     out["program_vs_job"] = out["program_cpu_s"] / out["job_cpu_s"]
     out["both_done"] = bool(job.ok and res.ok)
+    out.update(transit_benchmarks())
     return out
+
+
+def transit_benchmarks(program: str = "prismatic_part") -> dict:
+    """The executor's safe-transit planning (``analysis.transit.plan_transit``) for every touch of
+    ``program`` from the previous touch's retract point: CPU time per touch. A candidate path
+    (an arc round a block) that cuts the part used to be subdivided move by move to full depth
+    before it was given up; it now ends at its first move that stays unsafe (the same paths)."""
+    from analysis import kinematics as K
+    from analysis.transit import plan_transit
+    from diagrams.program import load_program, placed_workpieces, plan_features
+
+    m = load_machine("thesis_prototype")
+    job = load_scenario(None, []).job.validate()
+    prog = load_program(program)
+    scene = placed_workpieces(prog.part)
+    plans = plan_features(prog, float(m.probe.stylus_ball_radius))
+    c = np.vstack([fp.contacts for fp in plans])
+    d = -np.vstack([fp.normals for fp in plans])
+    z = np.asarray(m.reference_heights, float)
+    here = K.forward(m, z[None]).tip[0]
+    c0 = time.process_time()
+    for k in range(len(c)):
+        start = c[k] - job.approach_distance * d[k]
+        plan_transit(m, job, scene, z, here, start - job.preposition_distance * d[k], start, c[k])
+        here = c[k] - job.retract_distance * d[k]
+        z = K.inverse(m, here[None]).z[0]
+    cpu = time.process_time() - c0
+    return {"transit_program": program, "transit_touches": len(c), "transit_cpu_per_touch_ms": cpu / len(c) * 1e3,
+            "transit_note": "before the first-failure exit (same paths): 2.07 s wall per touch at load 3.7 (53.7 s for 26 touches; new 2.5 s in the same run)"}

@@ -1,4 +1,9 @@
-"""Task-specific uncertainty by simulation over the error model (ISO 15530-4 style), pure numpy.
+"""The linear model of the devices' errors of one run, common and independent parts, pure numpy.
+
+Programs state their results' uncertainty with the virtual CMM (``analysis/virtual_cmm.py``,
+``diagrams/program_run.py: _task_uncertainty``); this linear model of the same device errors
+gives the estimator's weights (``diagrams/job.py: task_error_model``, ``station_weights``) and is
+the second implementation the virtual CMM's device-only part is tested against.
 
 A point's covariance from the estimator treats every error source as independent
 from point to point. Two of the machine's largest sources are not: the lead-screw

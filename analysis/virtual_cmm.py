@@ -35,7 +35,8 @@ and true ball centres; ``sphere_task`` fits them (``analysis.fits_batch``) and
 Deviations before calibration: ``analysis.as_built.draw_deviations`` (a budget); after:
 ``calibration_deviations`` (N(identified, covariance) of a ``CalibrationResult``). Any touches
 on any surface: ``surface`` is a workpiece, an sdf callable (``scene_sdf`` for several) or the
-tangent planes; ``program_errors`` is the drop-in for ``analysis.task_uncertainty``.
+tangent planes; ``program_errors`` gives a program's touch errors (``diagrams/program_run.py`` states
+each result's uncertainty from them; ``analysis.task_uncertainty`` is the linear second implementation).
 
 Checks (``tests/test_virtual_cmm.py``; the longer ones: ``study``, ``coverage_over_twins``,
 ``calibration_coverage``): the diagram's per-point errors for the same twin (``same_twin``,
@@ -495,20 +496,36 @@ def scene_sdf(workpieces):
 
 
 def program_errors(estimator_machine: Machine, deviations, contacts, directions, model: DeviceModel, rng, *,
-                   scene, job=None, start_heights=None, estimator: str = "fused", weights=None) -> np.ndarray:
-    """(n, P, 3) errors (measured - true) of a program's touches on n virtual machines: the drop-in
-    for ``analysis.task_uncertainty.point_perturbations`` (add them to the measured points, refit).
+                   scene, job=None, start_heights=None, estimator: str = "fused", weights=None,
+                   ball_radius: float | None = None, ball_radius_u: float = 0.0) -> np.ndarray:
+    """(n, P, 3) errors of a program's touches on n virtual machines (NaN where a machine failed).
 
     ``scene``: the workpieces in the machine frame; ``job`` (with ``start_heights``): the
     ``JobSpec`` whose transits give the per-move drift (``program_motion``; None: no drift).
+    ``ball_radius`` None: measured - true ball centre at the reading (the pre-travel is in the
+    truth). A radius (the one the fits compensate, nominal or qualified): measured - the ideal
+    centre, the point ``ball_radius`` out from the true surface along its normal, so the error
+    holds what the fit will not remove: the pre-travel left over, and with ``ball_radius_u``
+    (the qualification's standard uncertainty) one radius error per machine. Add them to the
+    ideal centres of the nominal touches and refit: the measured results' distribution.
     """
     motion = None
-    if job is not None:
+    if job is not None and (model.per_move_bias or model.per_move_sigma):  # no per-move error: no drift
         z0 = estimator_machine.reference_heights if start_heights is None else start_heights
         motion = program_motion(estimator_machine, contacts, directions, job, scene, z0, model.move_length)
-    m = measure(estimator_machine, deviations, contacts, directions, model, rng, surface=scene_sdf(scene),
+    sdf = scene_sdf(scene)
+    m = measure(estimator_machine, deviations, contacts, directions, model, rng, surface=sdf,
                 motion=motion, estimator=estimator, weights=weights)
     e = m.errors
+    if ball_radius is not None:
+        X = m.true.reshape(-1, 3)
+        h = 1e-6
+        g = np.stack([(sdf(X + h * u) - sdf(X - h * u)) / (2 * h) for u in np.eye(3)], axis=1)
+        g = g / np.linalg.norm(g, axis=1, keepdims=True)  # the surface normal, into the free side
+        off = (float(ball_radius) - sdf(X))[:, None] * g  # from the true centre to the ideal one
+        e = e - off.reshape(e.shape)
+        if ball_radius_u > 0:
+            e = e + rng.standard_normal((len(e), 1, 1)) * float(ball_radius_u) * g.reshape(e.shape)
     e[~m.ok] = np.nan
     return e
 

@@ -72,6 +72,8 @@ class EvaluationResult:
     unit: str = "m"
     problem: str = ""
     u_points: float = math.nan  # the fits' propagation of the points' covariances (points independent)
+    bias: float = math.nan  # the virtual CMM's mean error of this result, inside u (see _task_uncertainty)
+    u_geometry: str = ""  # what the virtual machines' geometry stood for
 
     @property
     def deviation(self) -> float:
@@ -232,11 +234,10 @@ def run_program(program: Program, scenario: Scenario, out_dir=None, *, plant: st
     scenario so that they hold the part), at ``realtime_rate``; the devices are opened
     and the pre-flight walks the touches from where the stages are before anything moves.
 
-    Each result's uncertainty is task-specific (``analysis.task_uncertainty``: ``n_trials``
-    perturbations of the measured points drawn from the scenario's error model, the
-    stages' scale and the lasers' linearity common to all points); ``u_points`` keeps the
-    fits' propagation of independent point covariances for comparison. ``n_trials = 0``:
-    that propagation only.
+    Each result's uncertainty is task-specific (``_task_uncertainty``: ``n_trials`` virtual
+    machines of ``analysis/virtual_cmm.py`` measure the nominal part along the same touches);
+    ``u_points`` keeps the fits' propagation of independent point covariances for
+    comparison. ``n_trials = 0``: that propagation only.
 
     Measured points are never overwritten: ``out_dir`` holding points is refused unless
     ``resume``, which checks ``manifest.json`` (the same program, machine and touches)
@@ -312,21 +313,9 @@ def run_program(program: Program, scenario: Scenario, out_dir=None, *, plant: st
     t_limit = job.max_sim_time if job.max_sim_time > 0 else J.estimate_duration(job, n_total)
     results = {fp.spec.name: FeatureResult(name=fp.spec.name, kind=fp.spec.kind, inside=fp.spec.inside,
                                            surface_nominal=fp.surface, normals=fp.normals) for fp in plans}
-    status_port = parts.controller.GetOutputPort("status")
-    try:
-        status = _measure(program, parts, run, session, queue, plans, results, rest, owner, commands_for, rb,
-                          rb_fit, t_limit, chunk, progress, prior)
-    except KeyboardInterrupt:
-        if session is None:
-            raise
-        session.interrupted = True
-        status = status_port.Eval(run.cctx)
-    finally:
-        if session is not None:
-            session.close(ok=bool(status_port.Eval(run.cctx).done))
-    wall = session.wall if session is not None else run.elapsed()
-    if parts.logger is not None and session is None:
-        parts.diagram.ForcedPublish(run.ctx)
+    status, wall, fault = J.run_to_end(parts, run, session, lambda: _measure(
+        program, parts, run, session, queue, plans, results, rest, owner, commands_for, rb, rb_fit, t_limit, chunk,
+        progress, prior))
     _collect(parts, run, owner, plans, results, rb_fit, prior)
     frame = _frame_from(program, results) if al.method else None
     true_frame = _frame_from(program, results, use_true=True) if al.method else None
@@ -335,8 +324,6 @@ def run_program(program: Program, scenario: Scenario, out_dir=None, *, plant: st
     for e, tr in zip(evals, true_evals):
         e.true_value = tr.value
     _task_uncertainty(program, sc, machine, job, results, evals, rb_fit, n_trials)
-    fault = session.fault_text(status) if session is not None and (session.cause or session.interrupted) \
-        else (status.fault if status is not None else "")
     ok = bool(status is not None and not status.failed and (session is None or session.ok) and
               all(len(r.measured) == len(p.contacts) for r, p in zip(results.values(), plans)))
     res = ProgramResult(ok=ok, fault=fault, program=program.name,
@@ -428,48 +415,90 @@ def _prior_points(out: Path, manifest: dict, sequence, resume: bool) -> dict:
     return prior
 
 
+def _geometry_deviations(scenario: Scenario, machine, n: int, rng):
+    """(n, 21) deviations of the virtual machines' geometry from the preset, and what they stand for.
+
+    The twin's own deviations are never used (they are the truth): with an as-built budget and
+    the controller on the preset the twin deviates from, the virtual machines are drawn from
+    that budget (the geometry known only to it); otherwise the preset is taken as exact (an
+    ideal twin, or a calibrated preset whose identification uncertainty is not propagated).
+    """
+    from analysis.as_built import draw_deviations
+    from analysis.identification import PARAM_NAMES
+
+    ab = scenario.as_built
+    if ab.active and ab.budget and not ab.preset:
+        return draw_deviations(ab.budget, int(rng.integers(2**31)), n), f"drawn from the budget {ab.budget}"
+    why = "the preset exactly" if not ab.active else f"the preset {scenario.machine} taken as exact"
+    return np.zeros((n, len(PARAM_NAMES))), why
+
+
 def _task_uncertainty(program, scenario, machine, job, results, evals, rb, n_trials: int, seed: int = 20141):
-    """Replace each evaluation's u by its spread over perturbed re-evaluations (see the module docstring)."""
-    from analysis import estimators as E
-    from analysis.task_uncertainty import point_perturbations, spread
+    """Each evaluation's u from the virtual CMM (``analysis/virtual_cmm.py``), ISO 15530-4 style.
+
+    ``n_trials`` virtual machines measure the nominal part along the same touches: the
+    geometry from ``_geometry_deviations``, each machine's own device errors (stage scale and
+    per-move drift, laser linearity, Abbe and cosine errors drawn per machine; noise and probe
+    repeatability per touch; the pre-travel the fit does not remove). Their points are the ideal
+    ball centres (``rb`` out from the nominal surface) plus the simulated errors, refitted and
+    evaluated like the measured ones. ``u = sqrt(s^2 + b^2)``: s the spread of the results, b
+    their mean error against the ideal points' result, an uncorrected systematic error
+    (``bias``; the one-sided pre-travel of an unqualified probe is one, a form's own noise
+    floor another), so that u covers what the measurement is expected to err by.
+    """
+    from analysis import virtual_cmm as V
+    from analysis.task_uncertainty import spread
 
     for e in evals:
         e.u_points = e.u
     feats = [r for r in results.values() if len(r.measured)]
     if n_trials <= 0 or not feats or any(r.fit is None for r in results.values()):
         return
-    Z = np.vstack([r.z_used for r in feats])
-    L = np.vstack([r.laser for r in feats]) + machine.d[None]
-    T = np.vstack([r.measured for r in feats])
-    D = -np.vstack([r.normals for r in feats])
-    if not (np.all(np.isfinite(Z)) and np.all(np.isfinite(L))):
-        return
-    method = J.resolve_estimator(job)
-    weights = J.station_weights(scenario, machine, job.n_average)
-    Jac = E.jacobian(machine, method, Z, L, T, weights=weights)[:, :, :6]
-    model = J.task_error_model(scenario, machine, job.n_average)
+    S = np.vstack([r.surface_nominal for r in feats])
+    Nn = np.vstack([r.normals for r in feats])
+    rb_nominal = float(machine.probe.stylus_ball_radius)
     rng = np.random.default_rng(seed + int(scenario.random_seed))
-    P = point_perturbations(model, Jac, Z, D, n_trials, rng)
+    dev, geometry = _geometry_deviations(scenario, machine, n_trials, rng)
+    qualified = job.effective_ball_radius > 0
+    try:
+        E = V.program_errors(machine, dev, S + rb_nominal * Nn, -Nn, V.device_model(scenario, machine), rng,
+                             scene=scenario.workpieces, job=job, start_heights=initial_heights(scenario, machine),
+                             estimator=J.resolve_estimator(job),
+                             weights=J.station_weights(scenario, machine, job.n_average), ball_radius=rb,
+                             ball_radius_u=job.effective_ball_radius_u if qualified else 0.0)
+    except ValueError as exc:  # an estimator or a touch the virtual CMM cannot model: u_points stays
+        for e in evals:
+            e.problem = (e.problem + "; " if e.problem else "") + f"task uncertainty not simulated: {exc}"
+        return
+    ideal = S + rb * Nn
     idx = np.cumsum([0] + [len(r.measured) for r in feats])
-    values = {e.name: [] for e in evals}
-    for t in range(n_trials):
-        trial = {}
-        for r in results.values():
-            trial[r.name] = copy.copy(r)
+
+    def evaluate_points(points):
+        trial = {r.name: copy.copy(r) for r in results.values()}
         for j, r in enumerate(feats):
             q = trial[r.name]
-            q.measured = r.measured + P[t, idx[j]:idx[j + 1]]
+            q.measured = points[idx[j]:idx[j + 1]]
             try:
                 q.fit = fit_feature(r.kind, q.measured, r.cov, r.normals, r.inside, rb)
             except (ValueError, np.linalg.LinAlgError):
                 q.fit = None
         frame = _frame_from(program, trial) if program.part.alignment.method else _nominal_frame(program)
-        for ev in evaluate(program, trial, frame):
-            values[ev.name].append(ev.value)
+        return {ev.name: ev.value for ev in evaluate(program, trial, frame)}
+
+    reference = evaluate_points(ideal)
+    values = {e.name: [] for e in evals}
+    for t in range(n_trials):
+        if not np.all(np.isfinite(E[t])):
+            continue
+        for name, v in evaluate_points(ideal + E[t]).items():
+            values[name].append(v)
     for e in evals:
-        u, _ = spread(values[e.name])
-        if np.isfinite(u) and np.isfinite(e.value):
-            e.u = u
+        s, mean = spread(values[e.name])
+        b = mean - reference.get(e.name, math.nan)
+        if np.isfinite(s) and np.isfinite(b) and np.isfinite(e.value):
+            e.bias = float(b)
+            e.u = float(math.hypot(s, b))
+            e.u_geometry = geometry
             e.verdict = EV.decide(e.value, e.u, e.lower, e.upper)
 
 
@@ -540,6 +569,11 @@ def _scaled(v, unit):
     return float(v) * (1e3 if unit == "m" else 180.0 / math.pi)
 
 
+def _geometry_note(res: ProgramResult) -> str:
+    notes = {e.u_geometry for e in res.evaluations if e.u_geometry}
+    return ", ".join(sorted(notes)) if notes else "(not simulated: u is the points' propagation)"
+
+
 def program_report(program: Program, scenario: Scenario, res: ProgramResult) -> dict:
     feats = []
     for f in res.features:
@@ -563,18 +597,20 @@ def program_report(program: Program, scenario: Scenario, res: ProgramResult) -> 
                       "upper": _scaled(e.upper, e.unit), "u": _scaled(e.u, e.unit),
                       "U_k2": _scaled(2 * e.u, e.unit), "verdict": e.verdict,
                       "u_points_independent": _scaled(e.u_points, e.unit),
+                      "simulated_bias": _scaled(e.bias, e.unit),
                       "true": _scaled(e.true_value, e.unit),
                       "error": _scaled(e.value - e.true_value, e.unit), "problem": e.problem})
     return {"program": program.name, "machine": scenario.machine, "as_built": as_built_report(scenario),
             "ideal_components": bool(scenario.components.ideal), "random_seed": scenario.random_seed,
             "result": "done" if res.ok else "fault", "fault": res.fault, "features": feats, "evaluations": evals,
             "alignment": program.part.alignment.method or "nominal placement",
-            "uncertainty": "task-specific: the spread of each result over re-evaluations of the measured points "
-                           "perturbed by the scenario's error model (analysis/task_uncertainty.py: the stages' "
-                           "scale error and the lasers' linearity common to all points, the rest per point; the "
-                           "mean pre-travel taken as qualified away); u_points_independent: the fits' "
-                           "propagation of the points' covariances as if independent; verdicts per ISO 14253-1 "
-                           "with U = 2u",
+            "uncertainty": "task-specific, by the virtual CMM (analysis/virtual_cmm.py): virtual machines measure "
+                           "the nominal part along the same touches, each with its own device errors (stage scale "
+                           "and drift, laser linearity, Abbe and cosine errors per machine; noise and probe "
+                           "repeatability per touch; the pre-travel the fit does not remove) and the geometry "
+                           f"{_geometry_note(res)}; u = sqrt(spread^2 + simulated_bias^2) (the mean error kept "
+                           "as an uncorrected systematic); u_points_independent: the fits' propagation of the "
+                           "points' covariances as if independent; verdicts per ISO 14253-1 with U = 2u",
             "timing": {"sim_time_s": res.sim_time, "wall_time_s": res.wall_time}}
 
 

@@ -172,7 +172,6 @@ def measure_run(scenario: Scenario, name: str, contacts, directions, out_dir=Non
     n_all = len(C) * (2 if follow is not None else 1)
     t_limit = job.max_sim_time if job.max_sim_time > 0 else J.estimate_duration(job, n_all) + 2 * path / 1e-3
     status_port = parts.controller.GetOutputPort("status")
-    status = None
     ids = {c.id for c in cmds}
     n_first = -1
 
@@ -190,7 +189,9 @@ def measure_run(scenario: Scenario, name: str, contacts, directions, out_dir=Non
                     tru[k] = true_tips[e.point]
         return meas, tru, cov
 
-    try:
+    def measure():
+        nonlocal C, D, ids, n_first
+        status = None
         run.sim.Initialize()
         run._wall0 = time.perf_counter()
         t = 0.0
@@ -219,24 +220,15 @@ def measure_run(scenario: Scenario, name: str, contacts, directions, out_dir=Non
                     queue.put(c)
         run.sim.AdvanceTo(run.ctx.get_time() + 0.3)
         status = status_port.Eval(run.cctx)
-    except KeyboardInterrupt:
-        if session is None:
-            raise
-        session.interrupted = True
-        status = status_port.Eval(run.cctx)
-    finally:
-        if session is not None:
-            session.close(ok=bool(status_port.Eval(run.cctx).done))
-    wall = session.wall if session is not None else run.elapsed()
-    if parts.logger is not None and session is None:
-        parts.diagram.ForcedPublish(run.ctx)
+        return status
+
+    status, wall, fault = J.run_to_end(parts, run, session, measure)
     meas, tru, cov = collect(len(C))
     if follow is not None and n_first < 0:  # the second phase was never sent
         ok_first = False
     else:
         ok_first = True
-    fault = (session.fault_text(status) if session is not None and (session.cause or session.interrupted)
-             else (status.fault if status is not None else "not run"))
+    fault = fault or ("" if status is not None else "not run")
     ok = bool(status is not None and not status.failed and np.all(np.isfinite(meas)) and ok_first and
               (session is None or session.ok))
     return RunPoints(name=name, contacts=C, directions=D, measured=meas, true=tru, cov=cov, ok=ok,

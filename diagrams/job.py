@@ -383,6 +383,30 @@ def run_points(parts: JobParts, cctx, job: JobSpec) -> JobPoints:
     return res
 
 
+def run_to_end(parts: JobParts, run: "JobRun", session, measure):
+    """``measure()`` (which runs ``run`` and returns the last status) to its end, the same way
+    for every command run: Ctrl-C on the machine (``session``, a ``HardwareSession``, or None)
+    ends it defined, the session is closed (its stages stopped unless the run finished), the
+    point logger flushed. Returns (status, wall time [s], fault text)."""
+    status_port = parts.controller.GetOutputPort("status")
+    try:
+        status = measure()
+    except KeyboardInterrupt:
+        if session is None:
+            raise
+        session.interrupted = True
+        status = status_port.Eval(run.cctx)
+    finally:
+        if session is not None:
+            session.close(ok=bool(status_port.Eval(run.cctx).done))
+    wall = session.wall if session is not None else run.elapsed()
+    if parts.logger is not None and session is None:
+        parts.diagram.ForcedPublish(run.ctx)
+    fault = session.fault_text(status) if session is not None and (session.cause or session.interrupted) \
+        else (status.fault if status is not None else "")
+    return status, wall, fault
+
+
 def run_job(scenario: Scenario, out_dir=None, plant: str | None = None, meshcat: bool = False,
             interpose=None, progress=None, write_outputs: bool = True) -> JobResult:
     """Build and run the job; write the outputs into ``out_dir`` (if given).

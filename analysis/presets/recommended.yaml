@@ -30,8 +30,8 @@ stage:
   microstep: 9.921875e-08
   max_speed: 0.004
   max_acceleration: 0.05
-  accuracy: 9.0e-05
-  repeatability: 2.5e-06
+  accuracy: 9.0e-05            # the Zaber's own positioning: it only moves the carriage; the height the
+  repeatability: 2.5e-06       # estimator reads is an encoder's, Table 7 z_i +-0.1 um (diagrams/scenarios/recommended.yaml)
   backlash: 5.0e-06            # datasheet
   continuous_thrust: 100.0
   peak_thrust: 300.0

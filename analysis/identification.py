@@ -69,6 +69,13 @@ class CalibrationResult:
     dof: int = 0  # residuals minus free parameters (artefact_calibration.chi2_test_value(chi2, dof))
 
 
+def covariance(result: CalibrationResult) -> np.ndarray:
+    """(21, 21) covariance of the identified parameters (fixed ones: zero rows and columns)."""
+    sig = np.asarray(result.sigma, float)
+    c = np.nan_to_num(np.asarray(result.correlation, float)) * np.outer(sig, sig)
+    return 0.5 * (c + c.T)
+
+
 def pack(machine: Machine) -> np.ndarray:
     """The machine's 21 geometric parameters in ``PARAM_NAMES`` order [m, -, rad]."""
     p = []

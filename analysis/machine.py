@@ -104,6 +104,10 @@ class Machine:
     stage: StageSpec = field(default_factory=StageSpec)
     laser: LaserSpec = field(default_factory=LaserSpec)
     probe: ProbeSpec = field(default_factory=ProbeSpec)
+    # The identification's covariance of the 21 geometric parameters (``analysis.identification.
+    # PARAM_NAMES`` order, SI), written by ``microcmm calibrate``; [] = a nominal preset. The task
+    # uncertainty of a program run on this preset draws its virtual machines from it.
+    geometry_covariance: list[list[float]] = field(default_factory=list)
 
     # Derived, vectorisation-friendly arrays -------------------------------
     @property
@@ -193,6 +197,12 @@ class Machine:
         for key in ("repeatability_2sigma", "pretravel_variation", "stylus_ball_radius", "stylus_length", "overtravel_z"):
             v = getattr(pr, key)
             _check(0 <= v < 0.1, f"probe.{key}", v, "must be in metres")
+        if self.geometry_covariance:
+            cov = np.asarray(self.geometry_covariance, float)
+            _check(cov.shape == (21, 21), "geometry_covariance", cov.shape, "must be 21 x 21 (PARAM_NAMES)")
+            _check(bool(np.all(np.isfinite(cov))) and np.allclose(cov, cov.T, rtol=1e-6, atol=1e-30) and
+                   float(np.linalg.eigvalsh(0.5 * (cov + cov.T)).min()) >= -1e-9 * max(float(np.abs(cov).max()), 1e-30),
+                   "geometry_covariance", "(21 x 21)", "must be a finite symmetric positive semi-definite matrix")
         # Geometry must admit the reference pose: lasers must read inside their range.
         from analysis import kinematics  # lazy import: kinematics imports machine (Machine, its types)
 

@@ -536,12 +536,18 @@ def calibration_deviations(calibration, estimator_machine: Machine, n: int, rng)
     Relative to ``estimator_machine``'s parameters (usually ``calibration.machine``: then zero
     mean); fixed parameters (sigma 0) stay at the identified values.
     """
-    sig = np.asarray(calibration.sigma, float)
-    cov = np.asarray(calibration.correlation, float) * np.outer(sig, sig)
+    from analysis.identification import covariance
+
+    mean = np.asarray(calibration.params, float) - pack(estimator_machine)
+    return mean[None] + covariance_deviations(covariance(calibration), n, rng)
+
+
+def covariance_deviations(cov, n: int, rng) -> np.ndarray:
+    """(n, 21) draws of N(0, cov) (a semi-definite ``cov``: its null directions stay zero)."""
+    cov = np.asarray(cov, float)
     w, v = np.linalg.eigh(0.5 * (cov + cov.T))
     L = v * np.sqrt(np.clip(w, 0.0, None))
-    mean = np.asarray(calibration.params, float) - pack(estimator_machine)
-    return mean[None] + rng.standard_normal((int(n), NPAR)) @ L.T
+    return rng.standard_normal((int(n), NPAR)) @ L.T
 
 
 # --------------------------------------------------------------------------

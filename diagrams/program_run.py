@@ -418,15 +418,20 @@ def _prior_points(out: Path, manifest: dict, sequence, resume: bool) -> dict:
 def _geometry_deviations(scenario: Scenario, machine, n: int, rng):
     """(n, 21) deviations of the virtual machines' geometry from the preset, and what they stand for.
 
-    The twin's own deviations are never used (they are the truth): with an as-built budget and
-    the controller on the preset the twin deviates from, the virtual machines are drawn from
-    that budget (the geometry known only to it); otherwise the preset is taken as exact (an
-    ideal twin, or a calibrated preset whose identification uncertainty is not propagated).
+    The twin's own deviations are never used (they are the truth). A calibrated preset carries
+    its identification's covariance (``Machine.geometry_covariance``): the virtual machines are
+    drawn from it. With an as-built budget and the controller on the nominal preset the twin
+    deviates from, from that budget (the geometry known only to it). Otherwise (an ideal twin)
+    the preset is exact.
     """
+    from analysis import virtual_cmm as V
     from analysis.as_built import draw_deviations
     from analysis.identification import PARAM_NAMES
 
     ab = scenario.as_built
+    if machine.geometry_covariance:
+        return (V.covariance_deviations(machine.geometry_covariance, n, rng),
+                f"drawn from the calibration's covariance of {machine.name}")
     if ab.active and ab.budget and not ab.preset:
         return draw_deviations(ab.budget, int(rng.integers(2**31)), n), f"drawn from the budget {ab.budget}"
     why = "the preset exactly" if not ab.active else f"the preset {scenario.machine} taken as exact"

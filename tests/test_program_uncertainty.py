@@ -79,3 +79,31 @@ def test_bore_diameter_grows_by_the_pretravel_and_geometry_from_the_budget_domin
     ev_b, _ = _stated("ring_gauge", ONLY_PROBE + ["as_built.budget=table6"], n_trials=100)
     assert ev_b["bore_diameter"].u_geometry == "drawn from the budget table6"
     assert ev_b["bore_diameter"].u > d.u
+
+
+def test_a_calibrated_preset_carries_its_covariance_into_the_stated_u(tmp_path):
+    """``microcmm calibrate`` writes the identification's covariance into the preset
+    (``geometry_covariance``); a program on that preset draws its virtual machines from it. The
+    dead distances (the legs' zeros) move the tip nearly uniformly, so a 10 mm length feels them
+    through the gradient of that shift over the envelope (about 1/30 of it): 1 mm on each must
+    raise the length's u well above the devices-only 8 um."""
+    from analysis.identification import PARAM_NAMES
+    from analysis.machine import dump_machine
+
+    m = load_machine("thesis_prototype")
+    cov = np.zeros((21, 21))
+    for i, n in enumerate(PARAM_NAMES):
+        if n.startswith("d_"):
+            cov[i, i] = (1e-3) ** 2
+    m.geometry_covariance = cov.tolist()
+    path = tmp_path / "calibrated.yaml"
+    path.write_text(dump_machine(m))
+    assert np.allclose(load_machine(path).geometry_covariance, cov)
+    ev0, _ = _stated("gauge_block", ONLY_PROBE)
+    ev, _ = _stated("gauge_block", ONLY_PROBE + [f"machine={path}"])
+    assert ev["length"].u_geometry.startswith("drawn from the calibration's covariance")
+    assert ev["length"].u > 2 * ev0["length"].u, (ev["length"].u * 1e6, ev0["length"].u * 1e6)
+    bad = m
+    bad.geometry_covariance = (-cov).tolist()
+    with pytest.raises(ValueError, match="geometry_covariance"):
+        bad.validate()

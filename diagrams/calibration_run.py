@@ -289,6 +289,37 @@ def remeasure_sphere(scenario, preset_path, out_dir, plant: str | None = None) -
     return rows
 
 
+def reaccept(scenario, preset_path, mpe_a_um: float = 5.0, mpe_k: float = 100.0) -> dict:
+    """The ISO 10360-style acceptance test (E0, P_FORM / P_SIZE) on the same twin with the nominal and
+    with the calibrated preset, on the virtual CMM (``diagrams/acceptance.py: fast_acceptance``).
+
+    The twin stays the scenario's (``as_built.preset`` pinned to the nominal). Per preset: max |E0|,
+    its ratio to the MPE A + L/K, the verdict and the probing errors [um].
+    """
+    from analysis import acceptance as A
+    from diagrams.acceptance import fast_acceptance
+    from diagrams.scenario import validate_scenario
+
+    base = scenario.as_built.preset or scenario.machine
+    rows = {}
+    for label, machine in (("nominal", scenario.machine), ("calibrated", str(preset_path))):
+        sc = validate_scenario(dataclasses.replace(
+            scenario, machine=machine, as_built=dataclasses.replace(scenario.as_built, preset=base)))
+        rep = fast_acceptance(sc, A.MPE(mpe_a_um, mpe_k))
+        e = rep["e0"]
+        rows[label] = dict(e0_max_abs_um=e["max_abs_error_um"], e0_over_mpe=e["max_error_over_mpe"],
+                           e0_verdict=e["verdict"], e0_passed=e["passed"], e0_lengths=e["measured"],
+                           p_form_um=rep["probing"]["P_FORM_Sph_1x25_um"], p_size_um=rep["probing"]["P_SIZE_Sph_1x25_um"])
+    return rows
+
+
+def print_reaccept(rows: dict, mpe_a_um: float = 5.0, mpe_k: float = 100.0) -> None:
+    for k, v in rows.items():
+        print(f"acceptance (virtual CMM of the twin), {k} preset: E0 max |E| {v['e0_max_abs_um']:.1f} um "
+              f"({v['e0_over_mpe']:.2f} x MPE {mpe_a_um:g} + L/{mpe_k:g}), {v['e0_passed']}/{v['e0_lengths']} pass: "
+              f"{v['e0_verdict'].upper()}; P_FORM {v['p_form_um']:.2f} um, P_SIZE {v['p_size_um']:+.2f} um")
+
+
 # --------------------------------------------------------------------------
 # Artefact calibration on the twin (no master CMM: analysis/artefact_calibration.py)
 # --------------------------------------------------------------------------

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from analysis import identification as I
-from analysis.machine import load_machine
+from analysis.machine import dump_machine, load_machine
 from diagrams import calibration_run as CR
 from diagrams.cli import main
 
@@ -96,6 +96,16 @@ def test_master_cmm_on_the_twin_recovers_the_as_built_machine(tmp_path):
     free = res.sigma > 0
     z = (res.params - I.pack(true))[free] / res.sigma[free]
     assert np.abs(z).max() < 4.5
+    # the loop closed: the acceptance test on the same twin, before and after (virtual CMM, ideal
+    # devices): the geometry's length errors go, what is left is the identification's few um
+    preset = tmp_path / "calibrated.yaml"
+    preset.write_text(dump_machine(res.machine))
+    acc = CR.reaccept(sc, preset)
+    assert acc["nominal"]["e0_max_abs_um"] > 10 * acc["calibrated"]["e0_max_abs_um"], acc
+    assert acc["calibrated"]["e0_max_abs_um"] < 5 and acc["calibrated"]["e0_verdict"] == "pass", acc
+    exact = tmp_path / "true.yaml"  # the twin's own geometry as the preset: no length error at all
+    exact.write_text(dump_machine(true))
+    assert CR.reaccept(sc, exact)["calibrated"]["e0_max_abs_um"] < 1e-3
 
 
 def test_artefact_calibration_command_recovers_the_machine_without_a_master(tmp_path, capsys):

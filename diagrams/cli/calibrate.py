@@ -56,6 +56,9 @@ def register(sub) -> None:
                         "D-optimal placements on the twin; with --simulate N, synthetic readings at N placements")
     p.add_argument("--remeasure", action="store_true",
                    help="with --twin: run the sphere job on the twin with the nominal and the calibrated preset")
+    p.add_argument("--acceptance", action="store_true",
+                   help="with --twin: the acceptance test (E0, P_FORM / P_SIZE, MPE 5 + L/100 um) on the twin with "
+                        "the nominal and the calibrated preset, on the virtual CMM (seconds)")
     p.add_argument("--plant", choices=("multibody", "kinematic"), default=None,
                    help="machine model of the twin (default: the scenario's)")
     p.add_argument("--seed", type=int, default=0, help="random seed of the poses and the master CMM's noise")
@@ -82,6 +85,8 @@ def _run_artefact(args) -> int:
     if args.data:
         raise UserError("--artefact reads its points from the twin (--twin N) or synthesizes them (--simulate N); "
                         "a CSV of artefact points is not supported yet")
+    if args.acceptance and args.twin is None:
+        raise UserError("--acceptance needs --twin N (it re-measures the simulated twin)")
     out = Path(args.out)
     sl = args.sigma_laser_um * 1e-6
     art = AC.ball_plate() if args.artefact == "ball_plate" else AC.ball_bar()
@@ -121,6 +126,8 @@ def _run_artefact(args) -> int:
     res.machine.name = f"{nominal.name}_artefact_calibrated"
     res.machine.description = f"{nominal.name} identified from {art.name} at {n} placements (microcmm calibrate)"
     (out / "calibrated_machine.yaml").write_text(dump_machine(res.machine))
+    if args.acceptance:
+        report["acceptance"] = CR.reaccept(sc, out / "calibrated_machine.yaml")
     (out / "report.json").write_text(json.dumps(report, indent=2, default=float))
     r = report["recovery"]
     idt = report["identifiability"]
@@ -130,6 +137,8 @@ def _run_artefact(args) -> int:
           f"{report['condition_number']:.0f} with the gauge ({idt['condition_number_identifiable']:.0f} without)")
     print(f"tip error over the envelope (held-out poses, gauge frame): {r['rms_before'] * 1e6:.1f} um rms before, "
           f"{r['rms_after'] * 1e6:.1f} um after; predicted from the covariance {r['predicted_rms_after'] * 1e6:.1f} um")
+    if "acceptance" in report:
+        CR.print_reaccept(report["acceptance"])
     print(f"-> {out}/report.json, calibrated_machine.yaml")
     return 0
 
@@ -143,9 +152,9 @@ def run(args) -> int:
     out = Path(args.out)
     st, sl = args.sigma_tip_um * 1e-6, args.sigma_laser_um * 1e-6
     truth, true_machine, sc = None, None, None
-    if args.twin is not None or args.remeasure:
+    if args.twin is not None or args.remeasure or args.acceptance:
         if args.twin is None:
-            raise UserError("--remeasure needs --twin N (it re-measures the simulated twin)")
+            raise UserError("--remeasure and --acceptance need --twin N (they re-measure the simulated twin)")
         sc = _twin_scenario(args)
         if args.preset:
             raise UserError("--twin: the nominal machine is the scenario's (--set machine=...), not --preset")
@@ -230,6 +239,9 @@ def run(args) -> int:
         for k, v in report["remeasure"].items():
             print(f"sphere job, {k} preset: centre error {np.round(v['centre_error_um'], 1).tolist()} um, "
                   f"radius error {v['radius_error_um']:.2f} um, point errors rms {v['point_rms_um']:.1f} um")
+    if args.acceptance:
+        report["acceptance"] = CR.reaccept(sc, preset)
+        CR.print_reaccept(report["acceptance"])
     (out / "report.json").write_text(json.dumps(report, indent=2))
     print(f"-> {out}/report.json, parameters.csv, calibrated_machine.yaml"
           + (", poses.csv" if args.twin is not None else ""))

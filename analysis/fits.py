@@ -243,8 +243,12 @@ def _check_point_cov(point_cov, n: int, feature: str):
         raise ValueError(f"{feature} fit: point_cov must have shape (3, 3) or ({n}, 3, 3), got {S.shape}")
     if not np.all(np.isfinite(S)):
         raise ValueError(f"{feature} fit: point_cov contains non-finite values")
-    if not np.allclose(S, np.swapaxes(S, 1, 2), rtol=1e-9, atol=1e-30):
+    # symmetric to rounding, relative to each matrix's size (an estimator's covariance is symmetric
+    # only to ~1e-16 of its diagonal; an off-diagonal near zero must not fail an elementwise check)
+    scale = np.abs(S).max(axis=(1, 2), keepdims=True)
+    if np.any(np.abs(S - np.swapaxes(S, 1, 2)) > 1e-9 * scale):
         raise ValueError(f"{feature} fit: point_cov matrices must be symmetric")
+    S = 0.5 * (S + np.swapaxes(S, 1, 2))
     return S
 
 

@@ -142,6 +142,9 @@ def evaluate(program: Program, features: dict, frame, use_true: bool = False) ->
     for e in program.evaluations:
         fr = [features[n] for n in e.features]
         fits = [f.fit_true if use_true else f.fit for f in fr]
+        if e.datum:  # orientation: the datum's fit is needed too
+            d = features[e.datum]
+            fits.append(d.fit_true if use_true else d.fit)
         tol = list(e.tolerance)
         if e.kind in FORM_EVALUATIONS or e.kind in ("parallelism", "perpendicularity"):
             lower, upper = None, e.nominal + tol[-1]
@@ -152,6 +155,12 @@ def evaluate(program: Program, features: dict, frame, use_true: bool = False) ->
                                unit="rad" if e.kind == "angle" else "m")
         if any(f is None for f in fits):
             res.problem = "a feature was not measured or could not be fitted"
+            out.append(res)
+            continue
+        if e.kind == "position" and frame is None:
+            al = program.part.alignment
+            res.problem = (f"no part frame: a datum of the {al.method} alignment ({al.primary}, {al.secondary}, "
+                           f"{al.tertiary}) was not measured or could not be fitted")
             out.append(res)
             continue
         try:

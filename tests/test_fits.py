@@ -916,3 +916,21 @@ def test_benchmarks_keys():
         assert b[f"{k}_speedup"] == pytest.approx(b[f"{k}_batch_fits_per_s"] / b[f"{k}_scipy_loop_fits_per_s"])
         assert b[f"{k}_max_centre_diff_vs_scipy_m"] < 1e-12
     assert all(isinstance(v, float) for v in b.values())
+
+
+def test_point_covariance_symmetric_to_rounding_is_accepted_and_a_real_asymmetry_is_not():
+    """An estimator's covariance is symmetric only to rounding of its diagonal (~1e-16 relative): an
+    off-diagonal of 1e-27 m^2 against its mirror 0 once failed an elementwise check and lost the
+    top plane of a 3-2-1 alignment. Relative to each matrix's size: accepted; a 1e-3 asymmetry is not."""
+    rng = np.random.default_rng(4)
+    P = np.c_[rng.uniform(-0.02, 0.02, (5, 2)), np.zeros(5)] + [0.0, 0.0, -0.34]
+    S = np.repeat((np.eye(3) * 1e-12)[None], 5, axis=0)
+    S_round = S.copy()
+    S_round[:, 0, 2] = 1e-27  # the mirror S[:, 2, 0] stays 0
+    f = F.fit_plane(P, orient=[0, 0, 1], point_cov=S_round)
+    g = F.fit_plane(P, orient=[0, 0, 1], point_cov=S)
+    assert np.allclose(f.point, g.point, atol=1e-15) and np.allclose(f.covariance, g.covariance, rtol=1e-9)
+    S_bad = S.copy()
+    S_bad[:, 0, 2] = 1e-15
+    with pytest.raises(ValueError, match="symmetric"):
+        F.fit_plane(P, orient=[0, 0, 1], point_cov=S_bad)

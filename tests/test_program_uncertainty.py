@@ -107,3 +107,26 @@ def test_a_calibrated_preset_carries_its_covariance_into_the_stated_u(tmp_path):
     bad.geometry_covariance = (-cov).tolist()
     with pytest.raises(ValueError, match="geometry_covariance"):
         bad.validate()
+
+
+def test_a_datum_that_could_not_be_fitted_leaves_its_dependants_not_evaluated():
+    """A 3-2-1 alignment whose primary datum did not fit gives no part frame: the true position is
+    'not evaluated' with the reason (it was once computed in the machine frame, 60 mm off), and an
+    orientation against that datum too; the rest is evaluated."""
+    from diagrams.program_run import _frame_from
+
+    program = load_program("prismatic_part")
+    rb = float(load_machine("thesis_prototype").probe.stylus_ball_radius)
+    results = {}
+    for fp in plan_features(program, rb):
+        r = FeatureResult(name=fp.spec.name, kind=fp.spec.kind, inside=fp.spec.inside,
+                          surface_nominal=fp.surface, normals=fp.normals)
+        r.measured = fp.surface + rb * fp.normals
+        r.fit = fit_feature(r.kind, r.measured, None, r.normals, r.inside, rb)
+        results[r.name] = r
+    results["top"].fit = None
+    evals = {e.name: e for e in evaluate(program, results, _frame_from(program, results))}
+    assert evals["bore_right_position"].verdict == "not evaluated"
+    assert "321 alignment" in evals["bore_right_position"].problem
+    assert evals["front_perpendicularity"].verdict == "not evaluated"
+    assert abs(evals["bore_distance"].value - 0.024) < 1e-9

@@ -882,6 +882,17 @@ def tip_parameter_jacobian(machine: Machine, tips) -> np.ndarray:
     return np.transpose((t[1:] - t[0]) / (h * D[:, None, None]), (1, 2, 0))
 
 
+def rigid_residual(measured, true) -> np.ndarray:
+    """``measured`` (n, 3) less the rigid motion (Kabsch, no scale) that best maps ``true`` onto it [m]:
+    the part of a tip error field that no choice of the machine frame removes."""
+    A, B = np.asarray(true, float), np.asarray(measured, float)
+    a0, b0 = A.mean(axis=0), B.mean(axis=0)
+    U, _, Vt = np.linalg.svd((A - a0).T @ (B - b0))
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T))])
+    R = Vt.T @ D @ U.T
+    return B - ((A - a0) @ R.T + b0)
+
+
 def heldout_errors(model: Machine, true: Machine, n: int = 500, seed: int = 12) -> np.ndarray:
     """Tip errors (n, 3) [m] of ``model`` against ``true`` at n envelope poses (noise-free readings).
 
@@ -1063,8 +1074,12 @@ def evaluate_recovery(nominal: Machine, true: Machine, result: ArtefactCalibrati
     floor = float(np.sqrt(np.mean(np.einsum("nip,pq,niq->n", G, result.covariance, G))))
     free = result.sigma > 0
     z = (result.params - pack(truth))[free] / result.sigma[free]
+    tips = envelope_points(truth, n, seed)
     return {"rms_before": rms(before), "max_before": float(np.linalg.norm(before, axis=1).max()),
             "rms_after": rms(after), "max_after": float(np.linalg.norm(after, axis=1).max()),
+            # what a length, a form or an angle sees: the errors left after the best rigid motion
+            "rms_before_rigid": rms(rigid_residual(tips + before, tips)),
+            "rms_after_rigid": rms(rigid_residual(tips + after, tips)),
             "predicted_rms_after": floor, "normalised_errors": z.tolist(),
             "max_abs_normalised_error": float(np.abs(z).max()), "frame_motion_w_tx_ty_tz": motion.tolist()}
 

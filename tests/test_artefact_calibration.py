@@ -222,3 +222,20 @@ def test_master_cmm_calibration_reports_its_chi_square():
     res = I.calibrate(NOM, I.synthesize(I.unpack(NOM, p), 30, seed=4))
     assert res.dof == 30 * 6 - 15
     assert A.chi2_test_value(res.chi2, res.dof).fits
+
+
+def test_rigid_residual_removes_exactly_a_rigid_motion_and_keeps_a_scale():
+    """The held-out figure 'after the best rigid motion' (Kabsch): a rotation plus a translation of the
+    tips leaves nothing; a scale error s leaves s times the spread about the centroid."""
+    from analysis.artefact_calibration import envelope_points, rigid_residual
+    from analysis.machine import load_machine
+
+    tips = envelope_points(load_machine("thesis_prototype"), 400, 3)
+    th = 2e-3
+    R = np.array([[np.cos(th), -np.sin(th), 0], [np.sin(th), np.cos(th), 0], [0, 0, 1]])
+    assert np.abs(rigid_residual(tips @ R.T + [3e-4, -1e-4, 2e-4], tips)).max() < 1e-15
+    c = tips.mean(axis=0)
+    s = 1e-4
+    e = rigid_residual(c + (tips - c) * (1 + s), tips)
+    expected = s * np.sqrt(np.mean(np.sum((tips - c) ** 2, axis=1)))
+    assert np.sqrt(np.mean(np.sum(e ** 2, axis=1))) == pytest.approx(expected, rel=1e-3)

@@ -136,7 +136,9 @@ def _run_artefact(args) -> int:
           f"direction(s) (the frame's motion, held by the gauge {', '.join(report['gauge'])}); condition number "
           f"{report['condition_number']:.0f} with the gauge ({idt['condition_number_identifiable']:.0f} without)")
     print(f"tip error over the envelope (held-out poses, gauge frame): {r['rms_before'] * 1e6:.1f} um rms before, "
-          f"{r['rms_after'] * 1e6:.1f} um after; predicted from the covariance {r['predicted_rms_after'] * 1e6:.1f} um")
+          f"{r['rms_after'] * 1e6:.1f} um after; predicted from the covariance {r['predicted_rms_after'] * 1e6:.1f} um; "
+          f"after the best rigid motion (what lengths and forms see) {r['rms_before_rigid'] * 1e6:.1f} um before, "
+          f"{r['rms_after_rigid'] * 1e6:.1f} um after")
     if "acceptance" in report:
         CR.print_reaccept(report["acceptance"])
     print(f"-> {out}/report.json, calibrated_machine.yaml")

@@ -74,6 +74,7 @@ class EvaluationResult:
     u_points: float = math.nan  # the fits' propagation of the points' covariances (points independent)
     bias: float = math.nan  # the virtual CMM's mean error of this result, inside u (see _task_uncertainty)
     u_geometry: str = ""  # what the virtual machines' geometry stood for
+    interval_95: tuple = (math.nan, math.nan)  # the true value's 95 % coverage interval from the virtual CMM
 
     @property
     def deviation(self) -> float:
@@ -510,6 +511,8 @@ def _task_uncertainty(program, scenario, machine, job, results, evals, rb, n_tri
         s, mean = spread(values[e.name])
         b = mean - reference.get(e.name, math.nan)
         if np.isfinite(s) and np.isfinite(b) and np.isfinite(e.value):
+            lo, hi = V.ps_interval(np.asarray(values[e.name], float) - reference[e.name])
+            e.interval_95 = (float(e.value - hi), float(e.value - lo))  # where the true value lies (JCGM 101)
             e.bias = float(b)
             e.u = float(math.hypot(s, b))
             e.u_geometry = geometry
@@ -612,6 +615,7 @@ def program_report(program: Program, scenario: Scenario, res: ProgramResult) -> 
                       "U_k2": _scaled(2 * e.u, e.unit), "verdict": e.verdict,
                       "u_points_independent": _scaled(e.u_points, e.unit),
                       "simulated_bias": _scaled(e.bias, e.unit),
+                      "interval_95": [_scaled(v, e.unit) for v in e.interval_95],
                       "true": _scaled(e.true_value, e.unit),
                       "error": _scaled(e.value - e.true_value, e.unit), "problem": e.problem})
     return {"program": program.name, "machine": scenario.machine, "as_built": as_built_report(scenario),

@@ -67,6 +67,10 @@ def test_qualified_radius_removes_the_bias_and_its_uncertainty_moves_both_faces(
     length = ev["length"]
     assert abs(length.bias) < 0.1 * sc.devices.probe.pretravel_xy
     assert length.u == pytest.approx(2 * u_q, rel=0.12)
+    # the JCGM 101 interval of a normal result: value -+ 1.96 u (the spread is the radius error's)
+    lo, hi = length.interval_95
+    assert lo == pytest.approx(length.value - 1.96 * length.u, abs=0.25 * length.u)
+    assert hi == pytest.approx(length.value + 1.96 * length.u, abs=0.25 * length.u)
 
 
 def test_bore_diameter_grows_by_the_pretravel_and_geometry_from_the_budget_dominates():

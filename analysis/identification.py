@@ -69,11 +69,18 @@ class CalibrationResult:
     dof: int = 0  # residuals minus free parameters (artefact_calibration.chi2_test_value(chi2, dof))
 
 
-def covariance(result: CalibrationResult) -> np.ndarray:
-    """(21, 21) covariance of the identified parameters (fixed ones: zero rows and columns)."""
+def covariance(result: CalibrationResult, birge: bool = False) -> np.ndarray:
+    """(21, 21) covariance of the identified parameters (fixed ones: zero rows and columns).
+
+    ``birge``: scaled by chi2 / dof when that exceeds 1 (the residuals larger than the stated
+    sigmas say: the misfit is not noise alone), so that the stated geometry is not over-trusted.
+    """
     sig = np.asarray(result.sigma, float)
     c = np.nan_to_num(np.asarray(result.correlation, float)) * np.outer(sig, sig)
-    return 0.5 * (c + c.T)
+    c = 0.5 * (c + c.T)
+    if birge and getattr(result, "dof", 0) > 0 and np.isfinite(result.chi2):
+        c = c * max(1.0, float(result.chi2) / float(result.dof))
+    return c
 
 
 def pack(machine: Machine) -> np.ndarray:

@@ -38,9 +38,10 @@ def test_synthetic_calibration_reaches_the_floor_on_held_out_poses(tmp_path):
     machine = load_machine(tmp_path / "calibrated_machine.yaml")  # a complete preset, offsets included
     assert [line.o for line in machine.pivot_lines] == pytest.approx(rep["stage_offsets_mm"], abs=1e-12, rel=0) or \
         np.allclose([line.o * 1e3 for line in machine.pivot_lines], rep["stage_offsets_mm"], atol=1e-9)
-    # ... and its identification's covariance, whose diagonal is the reported standard uncertainties
-    sig = [rep["parameters"][n]["std_uncertainty"] for n in I.PARAM_NAMES]
-    assert np.allclose(np.sqrt(np.diag(machine.geometry_covariance)), sig, rtol=1e-9, atol=1e-15)
+    # ... and its identification's covariance: the reported standard uncertainties, widened by chi2/dof if > 1
+    sig = np.array([rep["parameters"][n]["std_uncertainty"] for n in I.PARAM_NAMES])
+    birge = max(1.0, rep["check"]["chi2"]["value"] / rep["check"]["chi2"]["dof"])
+    assert np.allclose(np.sqrt(np.diag(machine.geometry_covariance)), sig * np.sqrt(birge), rtol=1e-9, atol=1e-15)
 
 
 def test_bad_pose_files_are_refused_with_the_row_and_value(tmp_path, capsys):

@@ -122,7 +122,7 @@ def _run_artefact(args) -> int:
     report["recovery"] = AC.evaluate_recovery(nominal, true, res)
     report["design"] = {"log_det": float(design.log_det), "condition_number": float(design.condition_number),
                         "predicted_rms_tip_sigma_um": float(design.rms_tip_sigma * 1e6)}
-    res.machine.geometry_covariance = I.covariance(res).tolist()
+    res.machine.geometry_covariance = I.covariance(res, birge=True).tolist()  # chi2/dof > 1 widens it
     res.machine.name = f"{nominal.name}_artefact_calibrated"
     res.machine.description = f"{nominal.name} identified from {art.name} at {n} placements (microcmm calibrate)"
     (out / "calibrated_machine.yaml").write_text(dump_machine(res.machine))
@@ -213,7 +213,7 @@ def run(args) -> int:
         z = (res.params - truth)[free] / res.sigma[free]
         report["recovery"] = {"max_abs_normalised_error": float(np.abs(z).max()),
                               "rms_normalised_error": float(np.sqrt(np.mean(z**2)))}
-    res.machine.geometry_covariance = I.covariance(res).tolist()
+    res.machine.geometry_covariance = I.covariance(res, birge=True).tolist()  # chi2/dof > 1 widens it
     res.machine.name = f"{nominal.name}_calibrated"
     res.machine.description = f"{nominal.name} identified from {check['poses_fitted']} poses (microcmm calibrate)"
     preset = out / "calibrated_machine.yaml"

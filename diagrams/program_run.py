@@ -668,8 +668,8 @@ def write_program_outputs(res: ProgramResult, out: Path) -> None:
         txt.append(f"{e['name']:24s} {f6(e['measured']):>14s} {f6(e['nominal']):>12s} {f6(e['deviation']):>11s} "
                    f"{f6(e['U_k2']):>9s} {tol:>21s}  {e['verdict'].upper()} {e['unit']}"
                    + (f"  ({e['problem']})" if e["problem"] else ""))
-    biased = [f"{e['name']} {e['simulated_bias'] * (1e3 if e['unit'] == 'mm' else 1):+.3f} "
-              f"{'um' if e['unit'] == 'mm' else 'mdeg'}" for e in rep["evaluations"] if e.get("simulated_bias") is not None]
+    biased = [f"{e['name']} {e['simulated_bias'] * 1e3:+.3f} {'um' if e['unit'] == 'mm' else 'mdeg'}"
+              for e in rep["evaluations"] if e.get("simulated_bias") is not None]  # mm -> um, deg -> mdeg
     if biased:
         txt += ["", "U: the virtual CMM's spread and its mean error (kept in U as an uncorrected systematic): "
                 + ", ".join(biased)]

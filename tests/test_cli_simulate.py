@@ -41,8 +41,10 @@ def test_probe_qualification_removes_the_pretravel_bias(tmp_path):
     from analysis.machine import load_machine
     from diagrams.scenario import ProbeModel
 
+    from probing import FAST_PROBING as fast  # the same slow second touch, where the pre-travel is
+
     base = ["--plant", "kinematic", "--set", "job.n_points=13", "--set", "components.stage_positioning_error=false",
-            "--quiet"]
+            *(a for k in fast for a in ("--set", k)), "--quiet"]
     assert main(["simulate", "--qualify", "--out", str(tmp_path / "q"), *base]) == 0
     q = json.loads((tmp_path / "q" / "qualification.json").read_text())
     pr, model = load_machine("thesis_prototype").probe, ProbeModel()
@@ -54,4 +56,5 @@ def test_probe_qualification_removes_the_pretravel_bias(tmp_path):
         out = tmp_path / f"m{len(extra)}"
         assert main(["simulate", "--set", "random_seed=2", "--out", str(out), *base, *extra]) == 0
         errs.append(json.loads((out / "report.json").read_text())["fit"]["radius_error_um"])
+    print(f"\nqualification {q['shift_um']:+.3f} um; radius errors {errs} um")
     assert abs(errs[0]) > 1.0 and abs(errs[1]) < 0.25 * abs(errs[0]), errs

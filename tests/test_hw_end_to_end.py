@@ -30,6 +30,9 @@ def scenario(n_points, *extra):
     return load_scenario(overrides=["plant=kinematic", f"job.n_points={n_points}", *extra])
 
 
+from probing import FAST_PROBING  # noqa: E402 (tests/probing.py)
+
+
 def fitted_radius(points, rb):
     return F.compensate_probe_radius(F.fit_sphere(points), rb).radius
 
@@ -54,7 +57,7 @@ def radius_sigma(points, covs, rb, h=1e-7):
 def test_sphere_job_through_emulators_matches_simulation(tmp_path):
     from diagrams.job import run_job
 
-    sc = scenario(9)  # 9 points fit a radius to ~80 um (5 points near the pole: ~260 um)
+    sc = scenario(9, *FAST_PROBING)  # 9 points fit a radius to ~80 um (5 points near the pole: ~260 um)
     sim = run_job(sc, out_dir=tmp_path / "sim")
     assert sim.ok, sim.fault
     with start_emulators(sc, backed_by_sim=True) as emu:
@@ -91,7 +94,7 @@ def test_sphere_job_through_emulators_matches_simulation(tmp_path):
 # A dead device mid-job, then resume
 # --------------------------------------------------------------------------
 def test_dead_stage_mid_job_then_resume(tmp_path):
-    sc = scenario(3)
+    sc = scenario(2, *FAST_PROBING)  # the fault after point 1, the resume measures point 2
     out = tmp_path / "job"
     with start_emulators(sc, backed_by_sim=True) as emu:
         injected = {}
@@ -126,9 +129,9 @@ def test_dead_stage_mid_job_then_resume(tmp_path):
         res2 = run_hardware_job(sc, out, urls=emu.urls, truth=emu.truth, resume=True)
     assert res2.ok, res2.fault
     rows = read_points_csv(out / "points.csv")
-    assert [r["point"] for r in rows] == ["1", "2", "3"]
+    assert [r["point"] for r in rows] == ["1", "2"]
     assert rows[0] == first  # kept as it was
-    assert res2.report["hardware"]["resumed_from_point"] == 2 and res2.n_points == 3
+    assert res2.report["hardware"]["resumed_from_point"] == 2 and res2.n_points == 2
     assert not (out / "points.csv.resume").exists()
 
 

@@ -6,21 +6,18 @@ measures the reference sphere by PtMeas and the fitted sphere agrees with ``micr
 twin. On the hardware station a point takes about 16 s of real time (the twin: 11 s), so the test measures
 the program's 9-point pattern (the pole and the 22.5 and 45 degree rings: ``n_points: 9``) on both sides,
 with faster probing than the default job (approach 1 mm at 2 mm/s, retract 1 mm): about 2.5 minutes of
-real time. (The 25-point session was run once: see the closing note of issue 13.)
+real time. (The 25-point session was run once: see the closing note of issue 13.) The twin's program run
+is tests/conftest.py's ``ipp_sphere_reference``, shared with tests/test_ippdme_session.py; besides the fits,
+each ball centre is compared with the twin's within the two points' predicted covariances.
 """
 from __future__ import annotations
 
 import numpy as np
 
 from analysis import fits as FT
-from diagrams.scenario import load_scenario
-
-# as in tests/test_ippdme_session.py: approach 1 mm at 2 mm/s, retract 1 mm
-FAST = ["plant=kinematic", "job.approach_distance=1e-3", "job.approach_speed=2e-3", "job.retract_distance=1e-3"]
-N_POINTS = 9
 
 
-def test_sphere_by_ptmeas_on_the_hardware_station_matches_program_run(monkeypatch):
+def test_sphere_by_ptmeas_on_the_hardware_station_matches_program_run(monkeypatch, ipp_sphere_reference):
     import functools
 
     from diagrams import hardware_station
@@ -28,8 +25,8 @@ def test_sphere_by_ptmeas_on_the_hardware_station_matches_program_run(monkeypatc
     from diagrams.ippdme.replay import measure_points, open_session
     from diagrams.ippdme.server import DmeServer
     from diagrams.live_machine import SimMachine
-    from diagrams.program import load_program, plan_features
-    from diagrams.program_run import run_program, scenario_with_part
+    from diagrams.program import plan_features
+    from diagrams.program_run import scenario_with_part
     from hw_interface.sim_backends import start_emulators
 
     # Liveness bounds for a shared, loaded test machine: the emulators are threads of this process, and
@@ -37,13 +34,10 @@ def test_sphere_by_ptmeas_on_the_hardware_station_matches_program_run(monkeypatc
     # were seen at random (DeviceTimeout, StaleStream: the emulator threads starved, not the protocol).
     monkeypatch.setattr(hardware_station, "AdapterConfig", functools.partial(
         AdapterConfig, zaber_reply_timeout_s=2.0, laser_stale_s=2.0, probe_stale_s=2.0))
-    from dataclasses import replace
-
-    program = load_program("sphere")
-    program = replace(program, features=[replace(program.features[0], n_points=N_POINTS)])
-    sc = load_scenario(None, overrides=FAST)
-    ref = run_program(program, sc, None, plant="kinematic", n_trials=0)  # the twin, as fast as possible
-    assert ref.ok, ref.fault
+    # the twin's program run: tests/conftest.py (shared with tests/test_ippdme_session.py; faster probing
+    # than the default job, the pattern's first N points, the kinematic plant)
+    program, sc, ref = ipp_sphere_reference
+    N_POINTS = program.features[0].n_points
     rb = ref.features[0].fit
     scp = scenario_with_part(sc, program)
     with start_emulators(scp, backed_by_sim=True) as emu:
@@ -66,12 +60,17 @@ def test_sphere_by_ptmeas_on_the_hardware_station_matches_program_run(monkeypatc
             finally:
                 srv.stop()
             t_sim = m.snapshot().t
-            true_tips = np.array([p.tip for p in m.snapshot().points])
+            points = m.snapshot().points  # ball centres and their predicted covariances
         finally:
             m.stop()
         assert m.session is not None and m.session.cause is None, m.session.cause
         assert all(v.get("answering") and v.get("idle") for v in m.session.final.values()), m.session.final
-    assert got.shape == (N_POINTS, 3) and len(true_tips) == N_POINTS
+    assert got.shape == (N_POINTS, 3) and len(points) == N_POINTS
+    # Point by point (ball centres): the difference inside the two points' predicted uncertainty.
+    fr = ref.features[0]
+    d = np.array([p.tip for p in points]) - fr.measured
+    sig_p = np.sqrt(np.einsum("nii->ni", np.array([p.cov for p in points])) + np.einsum("nii->ni", fr.cov))
+    assert np.all(np.abs(d) < 4.0 * sig_p), (d * 1e6, sig_p * 1e6)
     fit = FT.fit_sphere(got * 1e-3 + centre)
     d_centre, d_radius = fit.point - rb.point, fit.radius - rb.radius
     sig = np.sqrt(np.diag(rb.covariance))

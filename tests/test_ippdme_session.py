@@ -1,4 +1,4 @@
-"""I++ DME sessions against the twin: the reference sphere by 25 PtMeas against ``microcmm run sphere``,
+"""I++ DME sessions against the twin: the reference sphere by PtMeas against ``microcmm run sphere``,
 GoToPar.Speed driving the executor's transit speed, AbortE, and clients that misbehave.
 
 Kinematic plant throughout, as fast as possible. The sphere comparison runs with the
@@ -18,10 +18,6 @@ from diagrams.ippdme.replay import Client, measure_points, open_session, reply_v
 from diagrams.scenario import load_scenario
 
 
-# approach 1 mm at 2 mm/s, retract 1 mm (the default job: 2 mm at 1 mm/s, 2 mm): about 40 % less simulated time
-FAST = ["plant=kinematic", "job.approach_distance=1e-3", "job.approach_speed=2e-3", "job.retract_distance=1e-3"]
-
-
 def _errors(replies):
     return [P.parse_error(r[8:]) for r in replies if r[6] == "!"]
 
@@ -32,19 +28,21 @@ def _here(c, tag):
 
 
 # --------------------------------------------------------------------------
-# The reference sphere: 25 PtMeas through the server against the program run
+# The reference sphere: the program's first 9 points by PtMeas through the server against the program run
 # --------------------------------------------------------------------------
-def test_sphere_by_ptmeas_matches_program_run():
+def test_sphere_by_ptmeas_matches_program_run(ipp_sphere_reference):
+    """The program run (tests/conftest.py ``ipp_sphere_reference``: kinematic twin, error sources on, the
+    scenario's seed, faster probing than the default job, the pattern's first 9 points: the pole, the 22.5
+    and the first four of the 45 degree ring) against the same points by PtMeas through the server on a
+    second twin: the two fits agree within the 9-point fit's uncertainty, and each point within the two
+    points' predicted uncertainty (the 25-point session took three times as long for the same claim)."""
     from diagrams.live_machine import SimMachine
     from diagrams.ippdme.server import DmeServer
-    from diagrams.program import load_program, plan_features
-    from diagrams.program_run import run_program, scenario_with_part
+    from diagrams.program import plan_features
+    from diagrams.program_run import scenario_with_part
 
-    program = load_program("sphere")
-    # error sources on, the scenario's seed; faster probing than the default job (both ways)
-    sc = load_scenario(None, overrides=FAST)
-    ref = run_program(program, sc, None, plant="kinematic", n_trials=30)
-    assert ref.ok, ref.fault
+    program, sc, ref = ipp_sphere_reference
+    n_points = program.features[0].n_points
     fr = ref.features[0]
     rb = fr.fit  # surface fit of the program (ball radius compensated)
 
@@ -59,10 +57,15 @@ def test_sphere_by_ptmeas_matches_program_run():
             assert c.transaction("09999 EndSession()")[-1] == "09999 %"
         finally:
             c.close()
+        points = m.snapshot().points  # the server's twin: ball centres and their predicted covariances
     finally:
         srv.stop()
         m.stop()
-    assert got.shape == (25, 3)
+    assert got.shape == (n_points, 3) and len(fr.measured) == n_points and len(points) == n_points
+    # Point by point (ball centres): the difference inside the two points' predicted uncertainty.
+    d = np.array([p.tip for p in points]) - fr.measured
+    sig_p = np.sqrt(np.einsum("nii->ni", np.array([p.cov for p in points])) + np.einsum("nii->ni", fr.cov))
+    assert np.all(np.abs(d) < 4.0 * sig_p), (d * 1e6, sig_p * 1e6)
     fit = FT.fit_sphere(got * 1e-3 + centre)  # the reported surface points, machine frame [m]
     d_centre = fit.point - rb.point
     d_radius = fit.radius - rb.radius

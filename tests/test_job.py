@@ -17,6 +17,7 @@ from diagrams.job import run_job
 from diagrams.scenario import load_scenario
 
 NO_DRIFT = ["devices.motors.per_move_bias=0", "devices.motors.per_move_sigma=0"]
+from probing import FAST_PROBING  # noqa: E402 (tests/probing.py)
 
 
 class FaultInjector(LeafSystem):
@@ -73,7 +74,7 @@ def _scenario(*overrides):
 # --------------------------------------------------------------------------- accuracy
 def test_ideal_sphere_25_points_sequential(tmp_path):
     """Ideal components: radius within 0.1 um of the truth, form error under 0.2 um."""
-    res = run_job(_scenario("components.ideal=true"), out_dir=tmp_path)
+    res = run_job(_scenario("components.ideal=true", *FAST_PROBING), out_dir=tmp_path)
     assert res.ok and res.n_points == 25, res.fault
     assert abs(res.radius_error) < 0.1e-6
     assert res.form_error < 0.2e-6
@@ -89,7 +90,7 @@ def test_ideal_sphere_25_points_sequential(tmp_path):
 
 
 def test_ideal_coordinated_is_faster_and_as_accurate(tmp_path):
-    res = run_job(_scenario("components.ideal=true", "job.controller=coordinated", "job.n_points=13"),
+    res = run_job(_scenario("components.ideal=true", "job.controller=coordinated", "job.n_points=13", *FAST_PROBING),
                   out_dir=tmp_path)
     assert res.ok and res.n_points == 13
     assert abs(res.radius_error) < 0.1e-6 and res.form_error < 0.2e-6

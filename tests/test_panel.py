@@ -42,6 +42,8 @@ def _browser_skip_reason() -> str:
 # budget systems/job_spec.py's max_correction names; GoTo and jog land within it of the target.
 POSITIONING = 135e-6  # [m]
 
+from probing import FAST_PROBING  # noqa: E402 (tests/probing.py)
+
 needs_browser = pytest.mark.skipif(bool(_browser_skip_reason()), reason=_browser_skip_reason() or "-")
 
 
@@ -150,7 +152,7 @@ def kin_panel():
     the panel: no MultibodyPlant scene)."""
     from diagrams.panel import start_panel
 
-    rp = start_panel(load_scenario(None, overrides=["components.ideal=true"]), plant="kinematic",
+    rp = start_panel(load_scenario(None, overrides=["components.ideal=true", *FAST_PROBING]), plant="kinematic",
                      client_timeout=60.0)
     yield rp
     rp.close()
@@ -279,7 +281,7 @@ def test_program_file_points_fit_and_scene(kin_panel, tmp_path):
 def twin_panel():
     from diagrams.panel import start_panel
 
-    rp = start_panel(load_scenario(None), plant="multibody", client_timeout=10.0)
+    rp = start_panel(load_scenario(None, overrides=FAST_PROBING), plant="multibody", client_timeout=10.0)
     assert rp.wait_scene(60) is not None, rp.scene.note
     yield rp
     rp.close()

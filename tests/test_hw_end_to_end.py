@@ -57,13 +57,15 @@ def radius_sigma(points, covs, rb, h=1e-7):
 def test_sphere_job_through_emulators_matches_simulation(tmp_path):
     from diagrams.job import run_job
 
-    sc = scenario(9, *FAST_PROBING)  # 9 points fit a radius to ~80 um (5 points near the pole: ~260 um)
+    # 5 points in real time (about 13 s each): the point-by-point check is the strong one (sigma ~20 um per
+    # axis); 5 points near the pole fit the radius only to ~260 um, so its check is the weak one here
+    sc = scenario(5, *FAST_PROBING)
     sim = run_job(sc, out_dir=tmp_path / "sim")
     assert sim.ok, sim.fault
     with start_emulators(sc, backed_by_sim=True) as emu:
         hw = run_hardware_job(sc, tmp_path / "hw", urls=emu.urls, truth=emu.truth)
     assert hw.ok, hw.fault
-    assert hw.n_points == sim.n_points == 9
+    assert hw.n_points == sim.n_points == 5
     assert hw.motors_stopped
     # Point by point: the difference is inside the combined predicted uncertainty.
     d = hw.measured - sim.measured

@@ -568,13 +568,14 @@ def plot_probing(pr: A.ProbingResult, path) -> None:
 
 
 def fast_acceptance(scenario: Scenario, mpe: A.MPE, *, lengths=None, repetitions: int = 3, orientations=None,
-                    sphere_radius: float = 1e-3, align: bool = True, seed: int = 0) -> dict:
-    """The same E0 and probing tests on the virtual CMM (``analysis/virtual_cmm.py``), in seconds.
+                    sphere_radius: float = 1e-3, align: bool = True, seed: int = 0, drift: bool = True) -> dict:
+    """The same E0 and probing tests on the virtual CMM (``analysis/virtual_cmm.py``), in tens of seconds.
 
     The scenario's twin (its as-built deviations from the controller's preset and its
     devices' own systematic draws, ``virtual_cmm.twin_devices``) measures the layout's
     touches without time stepping; each touch's random parts are drawn with ``seed``.
-    No transits, so no per-move drift: the diagram's run adds that. Returns the report
+    ``drift``: the stages' per-move error accumulated along the transits the executor plans
+    (``virtual_cmm.program_motion``; a few seconds of planning), else none. Returns the report
     dict: the E0 summary and table rows, the probing figures, the wall time.
     """
     from analysis import virtual_cmm as V
@@ -593,12 +594,17 @@ def fast_acceptance(scenario: Scenario, mpe: A.MPE, *, lengths=None, repetitions
     est = resolve_estimator(job)
     rng = np.random.default_rng(seed)
 
+    z0 = initial_heights(scenario, machine)
+    drifts = drift and bool(model.per_move_bias or model.per_move_sigma)
+
     def measure_on(workpieces):
         sdf = V.scene_sdf(workpieces)
 
         def measure(c, d):
+            # the stages' per-move drift along the executor's planned transits (analysis.transit)
+            motion = V.program_motion(machine, c, d, job, workpieces, z0, model.move_length) if drifts else None
             m = V.measure(machine, dev[None], c, d, model, rng, devices=devices, surface=sdf, estimator=est,
-                          weights=weights)
+                          weights=weights, motion=motion)
             return m.measured[0]
         return measure
 
@@ -608,7 +614,8 @@ def fast_acceptance(scenario: Scenario, mpe: A.MPE, *, lengths=None, repetitions
                   align=align, per_position=True)
     sphere = next(w for w in scenario.workpieces if w.name == job.workpiece)
     probing = A.run_probing(np.asarray(sphere.position, float), float(sphere.radius), rb_fit, measure_on([sphere]))
-    return {"path": "virtual CMM (analysis/virtual_cmm.py): the twin's geometry and device draws, no time stepping",
+    return {"path": "virtual CMM (analysis/virtual_cmm.py): the twin's geometry and device draws"
+                    + (", the per-move drift along the planned transits" if drifts else "") + ", no time stepping",
             "controller_preset": scenario.machine, "as_built": as_built_report(scenario),
             "e0": e0.summary(), "e0_rows": e0.rows(),
             "probing": {"P_FORM_Sph_1x25_um": probing.p_form * 1e6, "P_SIZE_Sph_1x25_um": probing.p_size * 1e6},

@@ -62,9 +62,9 @@ def register(sub) -> None:
     p.add_argument("--timeout", type=float, default=5.0, metavar="S", help="open/handshake timeout per device [s]")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.add_argument("--fast", action="store_true",
-                   help="the same tests on the virtual CMM (analysis/virtual_cmm.py: the twin's geometry and device "
-                        "draws, the per-move drift along the planned transits, no time stepping): about 20 s instead of "
-                        "6-15 minutes; writes --out/report_fast.json")
+                   help="the same tests on the virtual CMM (analysis/virtual_cmm.py: the twin's geometry and "
+                        "device draws, the per-move drift along the planned transits, no time stepping): about "
+                        "20 s instead of 6-15 minutes; writes --out/report_fast.json")
     p.set_defaults(func=run)
 
 

@@ -58,24 +58,55 @@ APPROACH  plans the approach line in segments, then streams the setpoint along
           the approach itself (bounded by its length / speed + move_timeout).
 STOPPING  stop held, waits for the stages to be idle (stop_timeout).
 BACKOFF   (double touch) back along the line until the probe has released and
-          at least touch_backoff + the stage backlash before the slow-touch start;
-          still triggered after retract_distance is a fault.
+          at least touch_backoff + the stage backlash before the slow-touch start
+          (the reading where the release was first seen is kept: a position the
+          probe was untriggered at, whatever the trigger's latency); still
+          triggered TRIGGER_LATENCY after coming to rest at retract_distance is a fault.
 TOUCH     second touch: back at retract speed to touch_backoff before the last
           untriggered reading of the first approach, then at touch_speed; a
           trigger -> STOPPING. No trigger within touch_overrun past the first
           stop: search again at approach speed and record that touch (a single
           touch, flagged); no trigger by the end of the approach line is a fault.
-          Triggered before the slow part began (a late trigger put the last
-          untriggered reading beyond the surface): the start moves back by
-          EARLY_TIME of approach travel and the touch repeats (at most MAX_EARLY).
+          Early trigger: seen (or a halt by the interlock) before the slow part
+          began, or less than TRIGGER_LATENCY after it began (the trigger of a
+          probe already deflected when the slow part started, reaching the
+          controller late). A late first
+          trigger puts the last untriggered reading, and with it the slow-touch
+          start, beyond the surface; the slow touch then starts deflected. Such a
+          trigger is never the measured one: the start moves back (EARLY_TIME of
+          approach travel, doubled at each restart, never behind the back-off's
+          release reading minus touch_backoff, and at the last restart to it) and
+          the touch repeats; after MAX_EARLY restarts the PtMeas fails (FAULT),
+          no point recorded. See "Trigger latency" below.
 READ      stop held, waits for n_average laser samples at rest (SAMPLES), takes
           the estimator's tip and covariance and records the point.
 RETRACT   streams back along the line by retract_distance; waits MOVE; the probe
-          must have released. Ends the PtMeas (-> IDLE).
+          must have released (by TRIGGER_LATENCY after coming to rest). Ends the
+          PtMeas (-> IDLE).
 RELEASE   (between the above) commands "stay", drops the stop, then goes on.
 HALT      (Stop) stop held until the stages are idle, then RELEASE -> IDLE.
 FAULT     stop held; ``fault`` names the problem and the value. Commands are
           failed with it, until ClearFault (stages idle) -> INIT.
+
+Trigger latency
+---------------
+``probe.triggered`` may reach the executor late: on hardware it goes relay ->
+modem line -> driver thread -> adapter tick (and, emulated, the emulator's thread
+and an RFC 2217 socket); under CPU load over 0.1 s was seen. The double touch is
+built so that a late trigger cannot make a wrong point silently:
+* the first touch's latency only moves the slow-touch start (any amount: the
+  early-trigger restarts above find a released start, else the PtMeas fails);
+* the slow touch counts a trigger only when it arrives more than
+  ``TRIGGER_LATENCY`` (0.25 s, the bound this relies on) after the slow part
+  began from rest; a probe deflected at that start is detected if its trigger
+  arrives within that bound (plus the time the stages took from the contact to
+  the start, plus the wait for them to be idle there);
+* the slow touch's own latency adds touch_speed x latency to the point
+  (1.25 um at the bound with the default 5 um/s), a systematic error the
+  predicted covariance does not hold.
+(Not covered: ``touch_speed = 0``, and a slow touch that found no surface, record
+the single touch at approach speed, whose stop is approach_speed x latency past
+the trigger; that point is flagged ``touches = 1``.)
 
 Every wait has a deadline; passing it is a fault naming the mode and the wait.
 In every mode the controller faults on: probe overtravel, a stalled stage
@@ -198,6 +229,12 @@ class ControllerState:
     retries: int = 0  # re-searches after a slow touch found no surface
     early: int = 0  # slow touches that found the probe triggered before they began (their start moved back)
     early_pending: bool = False
+    t_slow: float = math.inf  # when the slow part of the touch in progress began (inf: not yet)
+    # The back-offs of this point: the furthest-in reading (arc length) at which one first saw the
+    # probe released after seeing it triggered (-inf: none yet); rel_armed: this back-off saw it triggered.
+    s_rel: float = -math.inf
+    rel_armed: bool = False
+    t_rest: float = math.inf  # when a back-off / retract came to rest at its end still triggered
     t_point: float = 0.0
     t_position: float = 0.0
     moves_point: int = 0
@@ -247,8 +284,11 @@ class MeasurementExecutor(LeafSystem):
     (objects with kind, position, radius, size; ``analysis.workpieces``)."""
 
     MAX_RETOUCH = 1
-    MAX_EARLY = 2  # slow touches restarted further back when the probe was triggered before they began
-    EARLY_TIME = 0.03  # [s] of approach travel each such restart moves the slow-touch start back
+    MAX_EARLY = 4  # slow touches restarted further back after an early trigger (then the PtMeas fails)
+    EARLY_TIME = 0.03  # [s] of approach travel the first such restart moves the slow-touch start back
+    # Bound of the latency of probe.triggered the double touch relies on [s] (module docstring,
+    # "Trigger latency"): a trigger sooner than this after the slow part began is an early one.
+    TRIGGER_LATENCY = 0.25
 
     def __init__(self, machine: Machine, job: JobSpec, scene=(), initial_command=None):
         super().__init__()
@@ -497,6 +537,9 @@ class MeasurementExecutor(LeafSystem):
         s.s = s_from
         s.s_end = s_to
         s.speed = speed
+        s.t_slow = math.inf
+        s.t_rest = math.inf
+        s.rel_armed = False
         duration = abs(s_to - s_from) / speed
         self._wait(s, Wait.STREAM, t, duration + s.job.move_timeout)
 
@@ -632,20 +675,31 @@ class MeasurementExecutor(LeafSystem):
             return
         if mode == Mode.TOUCH:
             if trig or self._halted(s, rep, status):
-                if trig and s.s <= s.s_slow + 1e-12 and s.early < self.MAX_EARLY:
-                    # Triggered before the slow touch began: its start lies beyond the surface.
-                    # The first touch's last untriggered reading came after the contact (the
-                    # trigger reached the controller late, as through a serial probe line):
-                    # move the start back and touch again (see STOPPING).
+                if s.s <= s.s_slow + 1e-12 or t - s.t_slow < self.TRIGGER_LATENCY:
+                    # Early: triggered (or halted by the interlock) before the slow part began,
+                    # or so soon after that the probe may have been deflected at its start (its
+                    # trigger reaching the controller late, as through a serial probe line): the
+                    # start lies beyond the surface (the first touch's last untriggered reading
+                    # came after the contact). Never the measured touch: move the start back and
+                    # touch again (see STOPPING), or fail.
+                    if s.early >= self.MAX_EARLY:
+                        self._fault(s, t, f"probe triggered before the slow touch began (or less than "
+                                          f"{self.TRIGGER_LATENCY:.3g} s after it began) {s.early + 1} times, "
+                                          f"the last slow-touch start {(s.s_stop - s.s_slow) * 1e6:.1f} um before "
+                                          f"the previous stop: the trigger reaches the controller too late (or the "
+                                          f"probe chatters); no point recorded (nominal contact "
+                                          f"{_mm(s.target.contact)})")
+                        return
                     s.early += 1
                     s.early_pending = True
                 self._enter(s, Mode.STOPPING, t)
                 s.stop = True
                 self._wait(s, Wait.IDLE, t, job.stop_timeout)
                 return
-            if s.s_slow <= s.s < s.s_end and not (np.all(status == MOTOR_IDLE) and
-                                                  np.all(np.abs(rep - s.z_cmd) <= self._zq_tol)):
-                return  # the fast part comes to rest at the slow-touch start before the slow move
+            if s.s_slow <= s.s < s.s_end:
+                if not (np.all(status == MOTOR_IDLE) and np.all(np.abs(rep - s.z_cmd) <= self._zq_tol)):
+                    return  # the fast part comes to rest at the slow-touch start before the slow move
+                s.t_slow = t  # the slow part begins (this tick's command)
             if self._stream_step(s) and np.all(status == MOTOR_IDLE) and \
                     np.all(np.abs(rep - s.z_cmd) <= self._zq_tol):
                 if s.s < s.s_grid[-1]:
@@ -667,7 +721,17 @@ class MeasurementExecutor(LeafSystem):
                 s.s_stop = self._s_of(s, rep)
                 if s.early_pending:
                     s.early_pending = False
-                    s.s_slow -= max(self.EARLY_TIME * job.approach_speed, 10.0 * job.touch_backoff)
+                    # Back by a step doubled at each restart (the start's error is the unknown
+                    # trigger latency x approach speed), but not behind the back-off's release
+                    # reading (minus touch_backoff), which the last restart takes: the probe
+                    # was seen untriggered there, late as the trigger may be.
+                    step = max(self.EARLY_TIME * job.approach_speed, 10.0 * job.touch_backoff,
+                               2.0 * self.TRIGGER_LATENCY * job.touch_speed) * 2.0 ** (s.early - 1)
+                    new = s.s_slow - step
+                    floor = s.s_rel - job.touch_backoff
+                    if math.isfinite(floor) and floor < s.s_slow and (new < floor or s.early >= self.MAX_EARLY):
+                        new = floor
+                    s.s_slow = new
                     self._release(s, Mode.BACKOFF, t, rep)
                     return
                 if s.touch == 0:
@@ -688,13 +752,25 @@ class MeasurementExecutor(LeafSystem):
                 self._release(s, Mode.RETRACT, t, rep)
             return
         if mode in (Mode.BACKOFF, Mode.RETRACT):
+            if mode == Mode.BACKOFF:
+                if trig:
+                    s.rel_armed = True  # the first untriggered reading from now on is a release
+                elif s.rel_armed:
+                    # Seen released here: however late that news came, the probe released
+                    # further in (the stages move out), so it is untriggered at this reading.
+                    s.rel_armed = False
+                    s.s_rel = max(s.s_rel, self._s_of(s, rep))
             if mode == Mode.BACKOFF and not trig and s.s <= s.s_slow - self._backoff:
                 s.s_end = s.s  # released and far enough back: stop here
             end = self._stream_step(s)
             if end and np.all(status == MOTOR_IDLE) and np.all(np.abs(rep - s.z_cmd) <= self._zq_tol):
                 if trig:
+                    if s.t_rest == math.inf:
+                        s.t_rest = t
+                    if t - s.t_rest < self.TRIGGER_LATENCY:
+                        return  # at rest: the release may reach the controller late
                     self._fault(s, t, f"probe still triggered after moving {abs(s.s_stop - s.s) * 1e6:.1f} um "
-                                      f"off the surface ({mode.name.lower()})")
+                                      f"off the surface ({mode.name.lower()}), {t - s.t_rest:.3f} s at rest")
                     return
                 if mode == Mode.BACKOFF:
                     # Back to s_slow at retract speed (this takes up the backlash again),
@@ -878,6 +954,7 @@ class MeasurementExecutor(LeafSystem):
         s.retries = 0
         s.early = 0
         s.early_pending = False
+        s.s_rel = -math.inf
         s.t_point = t
         s.moves_point = 0
 

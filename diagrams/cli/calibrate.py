@@ -58,7 +58,7 @@ def register(sub) -> None:
                    help="with --twin: run the sphere job on the twin with the nominal and the calibrated preset")
     p.add_argument("--acceptance", action="store_true",
                    help="with --twin: the acceptance test (E0, P_FORM / P_SIZE, MPE 5 + L/100 um) on the twin with "
-                        "the nominal and the calibrated preset, on the virtual CMM (seconds)")
+                        "the nominal and the calibrated preset, on the virtual CMM (under a minute)")
     p.add_argument("--plant", choices=("multibody", "kinematic"), default=None,
                    help="machine model of the twin (default: the scenario's)")
     p.add_argument("--seed", type=int, default=0, help="random seed of the poses and the master CMM's noise")

@@ -189,38 +189,30 @@ def measure_run(scenario: Scenario, name: str, contacts, directions, out_dir=Non
                     tru[k] = true_tips[e.point]
         return meas, tru, cov
 
-    def measure():
+    def until(t, status):
         nonlocal C, D, ids, n_first
-        status = None
-        run.sim.Initialize()
-        run._wall0 = time.perf_counter()
-        t = 0.0
-        while t < t_limit:
-            t = min(t + chunk, t_limit)
-            run.sim.AdvanceTo(t)
-            status = status_port.Eval(run.cctx)
-            if progress is not None:
-                progress(name, t, status)
-            if status.failed or (session is not None and session.check(t, status)):
-                break
-            ended = {e.id for e in parts.controller.state(run.cctx).events if e.status in ("done", "failed")}
-            if status.done and ids <= ended:
-                if follow is None or n_first >= 0:
-                    break
-                m1 = collect(len(C))[0]
-                if not np.all(np.isfinite(m1)):
-                    break
-                C2, D2 = follow(m1)
-                n_first = len(C)
-                more = [PtMeas(id=len(C) + k + 1, nominal=tuple(map(float, C2[k])), direction=tuple(map(float, D2[k])))
-                        for k in range(len(C2))]
-                C, D = np.vstack([C, C2]), np.vstack([D, D2])
-                ids |= {c.id for c in more}
-                for c in more:
-                    queue.put(c)
-        run.sim.AdvanceTo(run.ctx.get_time() + 0.3)
-        status = status_port.Eval(run.cctx)
-        return status
+        ended = {e.id for e in parts.controller.state(run.cctx).events if e.status in ("done", "failed")}
+        if not (status.done and ids <= ended):
+            return False
+        if follow is None or n_first >= 0:
+            return True
+        m1 = collect(len(C))[0]
+        if not np.all(np.isfinite(m1)):
+            return True
+        C2, D2 = follow(m1)
+        n_first = len(C)
+        more = [PtMeas(id=len(C) + k + 1, nominal=tuple(map(float, C2[k])), direction=tuple(map(float, D2[k])))
+                for k in range(len(C2))]
+        C, D = np.vstack([C, C2]), np.vstack([D, D2])
+        ids |= {c.id for c in more}
+        for c in more:
+            queue.put(c)
+        return False
+
+    def measure():
+        run.run(t_limit, chunk, progress=None if progress is None else (lambda t, s: progress(name, t, s)),
+                check=session.check if session is not None else None, until=until)
+        return status_port.Eval(run.cctx)
 
     status, wall, fault = J.run_to_end(parts, run, session, measure)
     meas, tru, cov = collect(len(C))

@@ -329,12 +329,14 @@ class JobRun:
     def elapsed(self) -> float:
         return time.perf_counter() - self._wall0
 
-    def run(self, t_limit: float, chunk: float, progress=None, check=None):
+    def run(self, t_limit: float, chunk: float, progress=None, check=None, until=None):
         """Initialize, advance in ``chunk`` s steps until DONE or FAULT or the time limit, settle.
 
         After each chunk: ``progress(t, status)``, then ``check(t, status)``; a true
-        ``check`` ends the loop too. Then 0.3 s more, for the stages to come to rest
-        (a fault stops them: the result shows that they did). Returns the last status.
+        ``check`` ends the loop too. ``until(t, status)``: the run has finished (default:
+        DONE); it may queue further commands and return False. Then 0.3 s more, for the
+        stages to come to rest (a fault stops them: the result shows that they did).
+        Returns the last status before that settling.
         """
         status_port = self.parts.controller.GetOutputPort("status")
         self.sim.Initialize()
@@ -347,7 +349,7 @@ class JobRun:
             if progress is not None:
                 progress(t, status)
             stop = check is not None and check(t, status)
-            if status.done or status.failed or stop:
+            if status.failed or stop or (until(t, status) if until is not None else status.done):
                 break
         self.sim.AdvanceTo(self.ctx.get_time() + 0.3)
         return self.status

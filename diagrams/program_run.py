@@ -23,7 +23,6 @@ import copy
 import csv
 import json
 import math
-import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -354,33 +353,24 @@ def _measure(program, parts, run, session, queue, plans, results, rest, owner, c
     With an alignment, the moment the datums are measured the part frame they give
     moves the remaining features' touches, which are then queued. Returns the last status.
     """
-    status_port = parts.controller.GetOutputPort("status")
-    sent_rest = not rest
-    run.sim.Initialize()
-    run._wall0 = time.perf_counter()
-    t = 0.0
-    status = None
-    while t < t_limit:
-        t = min(t + chunk, t_limit)
-        run.sim.AdvanceTo(t)
-        status = status_port.Eval(run.cctx)
-        if progress is not None:
-            progress(t, status)
-        if status.failed or (session is not None and session.check(t, status)):
-            break
-        if status.done and not sent_rest:
+    sent_rest = [not rest]
+
+    def until(t, status):
+        if not status.done:
+            return False
+        if not sent_rest[0]:
             # the datums are measured: the part frame moves the other features' touches
             _collect(parts, run, owner, plans, results, rb_fit, prior)
             T = _transform(_nominal_frame(program, plans, rb), _frame_from(program, results))
             for i in rest:
                 for c in commands_for(i, T):
                     queue.put(c)
-            sent_rest = True
-            continue
-        if status.done and sent_rest and _all_finished(parts, run, owner):
-            break
-    run.sim.AdvanceTo(run.ctx.get_time() + 0.3)
-    return status_port.Eval(run.cctx)
+            sent_rest[0] = True
+            return False
+        return _all_finished(parts, run, owner)
+
+    run.run(t_limit, chunk, progress=progress, check=session.check if session is not None else None, until=until)
+    return parts.controller.GetOutputPort("status").Eval(run.cctx)
 
 
 def _manifest(program: Program, scenario: Scenario, plans, sequence) -> dict:

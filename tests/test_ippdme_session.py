@@ -127,7 +127,9 @@ def test_goto_speed_drives_transit_time(twin):
         print(f"\nGoTo over {chord:.1f} mm: {durations[3.0]:.2f} s at 3 mm/s, {durations[1.5]:.2f} s at 1.5 mm/s "
               f"(ratio {durations[1.5] / durations[3.0]:.3f})")
         assert durations[3.0] >= chord / 3.0  # never faster than asked
-        assert 1.8 < durations[1.5] / durations[3.0] < 2.1
+        # T(v) = L / v + c with c >= 0 (the positioning after the transit does not slow with v): halving
+        # the speed at most doubles the time (a window of 1.8-2.1 let a ratio above 2 pass)
+        assert durations[1.5] / durations[3.0] <= 2.0 + 1e-9
         # closed form: T(v) = L / v + c (path L >= chord, c the positioning after it), so halving the speed
         # adds exactly L / 3 mm/s; a speed that did not reach the stages would add nothing
         added = durations[1.5] - durations[3.0]

@@ -95,6 +95,14 @@ def twin():
     m.stop()
 
 
+def _wait_idle(m, timeout: float):
+    """Until the machine is idle (the stages stopped), at most ``timeout`` s of wall time."""
+    end = time.monotonic() + timeout
+    while not m.snapshot().idle:
+        assert time.monotonic() < end, m.snapshot().mode
+        time.sleep(0.05)
+
+
 def _session(srv):
     c, _ = open_session(srv.address[:2], "00001 StartSession()")
     assert c.transaction("00002 Home()")[-1] == "00002 %"
@@ -187,10 +195,7 @@ def test_dropped_client_stops_the_machine_and_frees_the_server(twin):
         assert time.monotonic() < end
         time.sleep(0.01)
     c.close()  # gone without EndSession (shutdown: the reader's makefile would keep the socket open)
-    end = time.monotonic() + 30
-    while not m.snapshot().idle:
-        assert time.monotonic() < end, m.snapshot().mode
-        time.sleep(0.05)
+    _wait_idle(m, 30.0)
     ev = m.events()[n_ev:]
     assert any(e.command == "Stop" and e.status == "done" for e in ev)
     assert any(e.command == "GoTo" and e.status == "failed" for e in ev)
@@ -262,10 +267,7 @@ def test_client_that_never_reads_is_closed_and_the_machine_stopped(twin):
         broken = True
     s.close()
     assert broken, f"the server kept taking lines ({sent} sent)"
-    end = time.monotonic() + 30
-    while not m.snapshot().idle:
-        assert time.monotonic() < end, m.snapshot().mode
-        time.sleep(0.05)
+    _wait_idle(m, 30.0)
     assert m.alive
     c2 = _session(srv)  # served again
     c2.close()

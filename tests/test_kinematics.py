@@ -69,14 +69,39 @@ def test_inverse_then_forward_returns_the_target_within_1nm_over_the_envelope():
 @settings(max_examples=60, deadline=None)
 @given(st.floats(-0.14, 0.14), st.floats(-0.14, 0.14), st.floats(-0.14, 0.14))
 def test_property_forward_then_inverse_recovers_reachable_stage_heights(za, zb, zc):
+    """Over the whole stage travel, for every reachable pose whose tip lies within twice the work
+    envelope (a 200 mm cube about its centre): beyond that, at tilts over 31 degrees, the inverse can
+    have a second reachable solution or miss the reference branch (see the next test)."""
     z = np.array([[za, zb, zc]])
     fk = K.forward(PROTO, z)
     if not K.reachability(PROTO, fk).reachable[0]:
+        return
+    if np.abs(fk.tip[0] - PROTO.envelope_centre).max() > PROTO.envelope_size:
         return
     ik = K.inverse(PROTO, fk.tip)
     assert ik.converged[0]
     assert np.abs(ik.z - z).max() < 1e-9
     assert np.abs(K.forward(PROTO, ik.z).tip - fk.tip).max() < 1e-9
+
+
+def test_far_outside_the_envelope_the_inverse_is_ambiguous_but_never_silently_wrong():
+    """Found by the property above (hypothesis, stage heights at the ends of travel): 180 mm off the
+    envelope centre, tilt 32 degrees, two reachable stage-height triples put the tip at the same point,
+    and Newton from the reference pose takes the other one; 0.4 mm further it finds none and says so.
+    In 3e5 uniform draws over the travel 157 of 290775 reachable poses did one of the two, none within
+    157 mm of the centre (the envelope's half-size is 50 mm). Either way the answer is a valid pose or
+    a named refusal, never a wrong tip."""
+    z = np.array([[0.0, -0.14, 0.10582599226968395]])
+    fk = K.forward(PROTO, z)
+    ik = K.inverse(PROTO, fk.tip)
+    assert K.reachability(PROTO, fk).reachable[0] and K.reachability(PROTO, ik).reachable[0]
+    assert ik.converged[0] and np.abs(ik.z - z).max() > 0.01  # another assembly of the same tip
+    assert np.abs(K.forward(PROTO, ik.z).tip - fk.tip).max() < 1e-9
+    fk2 = K.forward(PROTO, np.array([[0.0, -0.14, 0.10546875]]))
+    ik2 = K.inverse(PROTO, fk2.tip)
+    reach = K.reachability(PROTO, ik2)
+    assert not ik2.converged[0] and not reach.reachable[0]
+    assert reach.reason[0].startswith("no_solution")
 
 
 def test_forward_agrees_with_an_independent_nine_unknown_solver():

@@ -10,7 +10,12 @@ into an immutable ``Snapshot`` (executor mode, fault, events, points; the tip:
 the estimator's estimate at rest, else the forward kinematics of the reported
 stage heights; the true tip). Clients (the I++ DME server, the panel) only
 ``put`` commands on the queue and wait for their ``CommandEvent`` records by id;
-``add_listener(fn)`` calls ``fn(snapshot)`` on the simulator thread after each chunk.
+``add_listener(fn)`` calls ``fn(snapshot)`` on the simulator thread after each chunk;
+``call_on_sim_thread(fn)`` runs ``fn()`` once on that thread (between chunks, also when
+idle) and waits for it; ``wake()`` makes an as-fast-as-possible machine run one chunk.
+The Snapshot carries the station's device readouts too (lasers and their status, stage
+status, probe state). When the thread ends it drops its diagram (and ``parts``, if the
+scenario has a Meshcat: Drake's Meshcat must be destroyed on the thread that made it).
 
 On the machine (``hardware=True``) the same job diagram is built with the hardware
 station (``diagrams/hardware_station.py``; device URLs from ``urls`` or
@@ -39,6 +44,7 @@ TERMINAL = (C.DONE, C.FAILED)
 @dataclass(frozen=True)
 class Snapshot:
     t: float = 0.0  # simulated time [s]
+    wall: float = math.nan  # time.monotonic() when taken [s]
     mode: str = "INIT"
     fault: str = ""
     idle: bool = False  # executor IDLE with nothing queued
@@ -49,6 +55,12 @@ class Snapshot:
     points: tuple = ()  # the executor's MeasuredPoint records
     n_events: int = 0
     hardware_fault: str = ""  # hardware: the first device fault (device, port, cause), else ""
+    # the station's device readouts (NaN / None where the station has no such port)
+    lasers: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))  # lasers.distance [m]
+    laser_status: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))  # 0 ok, else the error code
+    stage_status: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))  # Zaber status (0 idle, 20 moving)
+    probe_triggered: bool | None = None
+    probe_overtravel: bool | None = None
 
 
 class SimMachine:
@@ -103,7 +115,10 @@ class SimMachine:
         self._ready = threading.Event()
         self._error: BaseException | None = None
         self._listeners: list = []
+        self._calls: list = []  # (fn, done Event, result holder) to run on the simulator thread
         self._thread: threading.Thread | None = None
+        self.wall0 = math.nan  # time.monotonic() just before the Simulator's Initialize [s]: at real-time
+        # rate, snapshot.t <= snapshot.wall - wall0 + one step (the Simulator never runs ahead of the wall)
 
     # ---------------------------------------------------------------- control
     def start(self, timeout: float = 120.0) -> "SimMachine":
@@ -165,6 +180,35 @@ class SimMachine:
             if fn in self._listeners:
                 self._listeners.remove(fn)
 
+    def wake(self):
+        """Run one chunk soon, even on an idle as-fast-as-possible machine (its listeners are called)."""
+        self._wake.set()
+
+    def call_on_sim_thread(self, fn, timeout: float = 10.0):
+        """Run ``fn()`` on the simulator thread between chunks; its result (None: the thread has ended
+        or ``timeout`` s passed). An exception in ``fn`` is raised here."""
+        if not self.alive:
+            return None
+        done, box = threading.Event(), {}
+        with self._cond:
+            self._calls.append((fn, done, box))
+        self._wake.set()
+        if not done.wait(timeout):
+            return None
+        if "error" in box:
+            raise box["error"]
+        return box.get("value")
+
+    def _run_calls(self):
+        with self._cond:
+            calls, self._calls = self._calls, []
+        for fn, done, box in calls:
+            try:
+                box["value"] = fn()
+            except Exception as exc:
+                box["error"] = exc
+            done.set()
+
     # ---------------------------------------------------------------- the sim thread
     def _run(self):
         try:
@@ -186,6 +230,7 @@ class SimMachine:
                 except HardwareNotStarted:
                     self.session.close(ok=False)
                     raise RuntimeError(f"the devices did not open: {self.session.cause}") from None
+            self.wall0 = time.monotonic()
             run.sim.Initialize()
             ectx = parts.estimator.GetMyContextFromRoot(run.ctx)
             sctx = parts.station.GetMyContextFromRoot(run.ctx)
@@ -195,6 +240,26 @@ class SimMachine:
                 "sim.tip_position") else None
             self._parts, self._run_obj = parts, run
             n_seen = 0
+
+            def port(name):
+                return parts.station.GetOutputPort(name) if parts.station.HasOutputPort(name) else None
+
+            dev_ports = {k: port(n) for k, n in (("lasers", "lasers.distance"), ("laser_status", "lasers.status"),
+                                                 ("stage_status", "motors.status"),
+                                                 ("probe_triggered", "probe.triggered"),
+                                                 ("probe_overtravel", "probe.overtravel"))}
+
+            def devices() -> dict:
+                out = {}
+                for k, p in dev_ports.items():
+                    if p is None:
+                        continue
+                    try:
+                        v = np.array(p.Eval(sctx), float)
+                    except Exception:  # the hardware station before its devices answer
+                        continue
+                    out[k] = bool(v[0] > 0.5) if k.startswith("probe") else v
+                return out
 
             def take_snapshot():
                 nonlocal n_seen
@@ -211,10 +276,10 @@ class SimMachine:
                 hw_fault = ""
                 if self.session is not None and self.session.cause is not None:
                     hw_fault = str(self.session.cause)
-                snap = Snapshot(t=run.ctx.get_time(), mode=s.mode.name, fault=s.fault,
+                snap = Snapshot(t=run.ctx.get_time(), wall=time.monotonic(), mode=s.mode.name, fault=s.fault,
                                 idle=s.mode.name == "IDLE" and s.cmd is None and not s.pending, tip=tip,
                                 tip_estimated=estimated, true_tip=true, z_reported=z, points=tuple(s.points),
-                                n_events=len(events), hardware_fault=hw_fault)
+                                n_events=len(events), hardware_fault=hw_fault, **devices())
                 with self._cond:
                     for e in events[n_seen:]:
                         self._events[e.id] = e
@@ -238,6 +303,8 @@ class SimMachine:
             stopped_for_fault = False
             try:
                 while not self._stop.is_set():
+                    if self._calls:
+                        self._run_calls()
                     busy = bool(self._in_flight) or snap.mode not in ("IDLE", "FAULT") or self._wake.is_set()
                     if not self.realtime and not busy:
                         self._wake.wait(0.02)
@@ -254,6 +321,13 @@ class SimMachine:
             finally:
                 if self.session is not None:  # Stop to every stage (harmless when idle), devices closed
                     self.session.close(ok=False)
+                self._run_calls()
+                with self._cond:
+                    self._listeners = []
+                # the diagram is destroyed here, on its thread (a Meshcat aborts if destroyed elsewhere)
+                self._parts = self._run_obj = None
+                if getattr(self.scenario, "meshcat", False):
+                    self.parts = None
         except BaseException as exc:  # report it to start() / the waiting clients
             self._error = exc
             self._ready.set()

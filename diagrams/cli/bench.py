@@ -21,6 +21,7 @@ PROVIDERS = [
     ("emulators", "hw_interface.benchmarks", "benchmarks", False),
     ("hardware_station", "diagrams.benchmarks", "hardware_station_benchmarks", False),
     ("ippdme", "diagrams.ippdme.bench", "benchmarks", False),
+    ("panel", "diagrams.panel.bench", "benchmarks", False),
     ("orbak2004", "diagrams.reproduce_orbak2004", "benchmarks", False),
     ("paccot2006", "diagrams.reproduce_paccot2006", "benchmarks", False),
 ]

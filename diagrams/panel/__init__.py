@@ -34,34 +34,12 @@ class RunningPanel:
         return None if self.scene is None else self.scene.url
 
     def _release_on_sim_thread(self, timeout: float = 5.0):
-        """Drop the Meshcat and (own machine) the diagram references on the simulator thread.
-
-        Drake's Meshcat must be destroyed on the thread that made it; the live machine keeps
-        its diagram (with the station's Meshcat) on ``_parts`` / ``_run_obj`` after its thread
-        ends, so they are dropped here, on that thread, and its thread's locals go with it
-        (a stand-in for the hook described in diagrams/panel/README.md).
-        """
-        import threading
-
-        m = self.machine
-        if not m.alive:
-            return
-        done = threading.Event()
-
-        def release(snap):
-            if self.scene is not None:
+        """Drop the panel's Meshcat on the simulator thread (Drake's Meshcat must be destroyed on the
+        thread that made it; the live machine drops its own diagram there when its thread ends)."""
+        if self.scene is not None:
+            def release():
                 self.scene.meshcat = None
-            if self.own_machine:
-                m._parts = None
-                m._run_obj = None
-            done.set()
-
-        m.add_listener(release)
-        from systems import commands as C
-
-        m.put(C.Stop())  # wakes a machine that only runs while it has work (realtime=False); harmless at rest
-        done.wait(timeout)
-        m.remove_listener(release)
+            self.machine.call_on_sim_thread(release, timeout)
 
     def close(self):
         """Stop the stages, the server, the machine (if started here) and the emulators."""
@@ -125,10 +103,8 @@ def start_panel(scenario, *, plant: str | None = None, host: str = "127.0.0.1", 
             raise
     panel = Panel(machine, client_timeout=client_timeout, log=log)
     scene = SceneDrawer(machine, panel) if view else None
-    if scene is not None and not getattr(machine, "realtime", True) and machine.snapshot().idle:
-        from systems import commands as C
-
-        machine.put(C.Stop())  # a machine that runs only while it has work: one chunk, so the view is made
+    if scene is not None and not getattr(machine, "realtime", True):
+        machine.wake()  # a machine that runs only while it has work: one chunk, so the view is made
     try:
         server = PanelServer(panel, host=host, port=port).start()
     except OSError:

@@ -77,9 +77,12 @@ class ProgramLive:
 class Panel:
     """Operator actions and readouts over one live machine (see the module docstring).
 
-    ``client_timeout`` [s]: with no request from any page for that long (the
-    browser closed), a motion or program the panel started is stopped; the
-    server stays up.
+    A closed browser stops what the panel started; the server stays up. Two signs:
+    a page holds the connection ``GET /api/alive`` open while it lives (the
+    browser closes it when the page or the browser goes; a hidden tab keeps it,
+    however much its timers are throttled): when the last one closes, Stop. With
+    no such connection open, no request from any page for ``client_timeout`` s
+    (a client without the stream, or a page whose stream could not open) stops too.
     """
 
     def __init__(self, machine, client_timeout: float = 3.0, log=None):
@@ -99,7 +102,9 @@ class Panel:
         self._messages: deque = deque(maxlen=12)
         self._last_client = None  # monotonic time of the last page request
         self._stopped_for_no_client = False
-        self.extras: dict = {}  # lasers, probe, stage status: filled on the simulator thread (see attach)
+        self._streams = 0  # open GET /api/alive connections (live pages)
+        self.last_fault = None  # {"reason", "t"}: the last fault seen, kept after Clear fault
+        self.last_stop = None  # {"wall": monotonic [s], "t": simulated time [s]} of the last Stop sent
         self._rate = deque(maxlen=200)  # (wall, sim t) per snapshot, for the achieved real-time factor
         self._n_snap = 0
         self.scene = None  # diagrams.panel.scene.SceneDrawer, if any
@@ -119,10 +124,30 @@ class Panel:
         self._last_client = time.monotonic()
         self._stopped_for_no_client = False
 
+    def stream_opened(self):
+        """A page opened its ``/api/alive`` connection."""
+        with self._lock:
+            self._streams += 1
+        self.note_client()
+
+    def stream_closed(self):
+        """A page's ``/api/alive`` connection closed: with none left, stop what is moving."""
+        with self._lock:
+            self._streams -= 1
+            left = self._streams
+        self.note_client()  # the request-timeout watchdog starts counting from here
+        if left == 0 and not self._closed.is_set() and self.busy_reason():
+            self.stop(source="the page's connection closed (browser closed)")
+
+    @property
+    def pages_connected(self) -> int:
+        """Open ``/api/alive`` connections."""
+        return self._streams
+
     def _watchdog(self):
         while not self._closed.wait(0.25):
             last = self._last_client
-            if last is None or self._stopped_for_no_client:
+            if last is None or self._stopped_for_no_client or self._streams > 0:
                 continue
             if time.monotonic() - last > self.client_timeout:
                 self._stopped_for_no_client = True
@@ -136,10 +161,15 @@ class Panel:
 
     # ---------------------------------------------------------------- simulator thread
     def _on_snapshot(self, snap):
-        """Listener (simulator thread): the rate window and the readouts the Snapshot lacks."""
+        """Listener (simulator thread): the rate window and the last fault."""
         self._rate.append((time.monotonic(), float(snap.t)))
         self._n_snap += 1
-        self.extras = read_extras(self.m)
+        lf = self.last_fault
+        if snap.fault:
+            if lf is None or not lf["active"] or lf["reason"] != snap.fault:
+                self.last_fault = {"reason": snap.fault, "t": float(snap.t), "active": True}
+        elif lf is not None and lf["active"]:  # cleared (Clear fault): the reason stays, marked cleared
+            self.last_fault = {**lf, "active": False}
 
     # ---------------------------------------------------------------- rates
     def rates(self) -> dict:
@@ -188,11 +218,14 @@ class Panel:
     def state(self) -> dict:
         """Everything the page shows, JSON-ready (mm, um, s)."""
         snap = self.m.snapshot()
-        ex = self.extras or {}
 
         def mm(v):
             a = np.asarray(v, float) * 1e3
             return [None if not math.isfinite(x) else float(x) for x in a]
+
+        def codes(v):
+            a = np.asarray(v, float)
+            return None if not np.any(np.isfinite(a)) else [None if not math.isfinite(x) else float(x) for x in a]
 
         pts = []
         for p in snap.points:
@@ -206,9 +239,11 @@ class Panel:
             "t": float(snap.t), "mode": snap.mode, "fault": snap.fault, "idle": bool(snap.idle),
             "tip_mm": mm(snap.tip), "tip_estimated": bool(snap.tip_estimated), "true_tip_mm": mm(snap.true_tip),
             "stages_mm": mm(snap.z_reported),
-            "stage_status": ex.get("stage_status"), "lasers_mm": ex.get("lasers_mm"),
-            "laser_status": ex.get("laser_status"), "probe_triggered": ex.get("probe_triggered"),
-            "probe_overtravel": ex.get("probe_overtravel"),
+            "last_fault": None if self.last_fault is None else dict(self.last_fault),
+            "stage_status": codes(snap.stage_status),
+            "lasers_mm": None if not np.any(np.isfinite(np.asarray(snap.lasers, float))) else mm(snap.lasers),
+            "laser_status": codes(snap.laser_status), "probe_triggered": snap.probe_triggered,
+            "probe_overtravel": snap.probe_overtravel, "pages_connected": self._streams,
             "rtf": None if not math.isfinite(rates["rtf"]) else rates["rtf"],
             "snapshot_hz": None if not math.isfinite(rates["snapshot_hz"]) else rates["snapshot_hz"],
             "reasons": self.reasons(), "points": pts,
@@ -335,6 +370,7 @@ class Panel:
         """Stop the stages now (executor Stop, ahead of its queue) and end a running program. Always acts."""
         self._program_cancel.set()
         self.m.put(C.Stop())
+        self.last_stop = {"wall": time.monotonic(), "t": float(self.m.snapshot().t)}
         self._say(f"STOP ({source})", "warn")
         return True, "stopped"
 
@@ -359,7 +395,7 @@ class Panel:
             path = PROGRAM_DIR / f"{text}.yaml" if "/" not in text and not text.endswith(".yaml") else Path(text)
             if not path.is_file():
                 raise FileNotFoundError(f"program {text!r}: no such example ({', '.join(example_programs())}) "
-                                        f"or file")
+                                        f"or file (looked for {path.resolve()} on the panel's computer)")
             program = validate_program(load_program(path))
             self._check_part(program)
             plans = plan_features(program, self.ball_radius)
@@ -518,33 +554,3 @@ def parse_direction(text) -> np.ndarray:
     if not n > 1e-9:
         raise ValueError(f"PtMeas direction {str(text)!r}: the vector is zero")
     return v / n
-
-
-def read_extras(machine) -> dict:
-    """Laser readings and status, probe state, stage status from the station ports (simulator thread only).
-
-    Reads the live machine's diagram between chunks (``SimMachine._parts`` /
-    ``._run_obj``; see diagrams/panel/README.md for the hook this stands in for).
-    Empty when the machine does not expose them.
-    """
-    parts = getattr(machine, "_parts", None)
-    run = getattr(machine, "_run_obj", None)
-    if parts is None or run is None:
-        return {}
-    st = parts.station
-    try:
-        sctx = st.GetMyContextFromRoot(run.ctx)
-
-        def ev(name):
-            return np.array(st.GetOutputPort(name).Eval(sctx), float) if st.HasOutputPort(name) else None
-
-        las, lst = ev("lasers.distance"), ev("lasers.status")
-        mst, trig, over = ev("motors.status"), ev("probe.triggered"), ev("probe.overtravel")
-    except Exception:  # the hardware station before its devices answer, a port missing
-        return {}
-
-    def lst_(a, f=1.0):
-        return None if a is None else [None if not math.isfinite(x) else float(x) * f for x in a]
-    return {"lasers_mm": lst_(las, 1e3), "laser_status": lst_(lst), "stage_status": lst_(mst),
-            "probe_triggered": None if trig is None else bool(trig[0] > 0.5),
-            "probe_overtravel": None if over is None else bool(over[0] > 0.5)}

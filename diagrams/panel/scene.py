@@ -24,7 +24,9 @@ from analysis import kinematics as K
 from diagrams.job_report import frame_view
 
 MAX_SCALE = 1e4  # at most 1 um -> 10 mm (ideal components have ~zero covariance) [-]
-ELLIPSOID_DRAWN = 1.5e-3  # the first point's largest 2-sigma semi-axis is drawn this long [m]
+ELLIPSOID_DRAWN = 2.0e-3  # the first point's largest 2-sigma semi-axis is drawn this long [m]
+POINT_RADIUS = 1.0e-3  # drawn radius of a measured ball centre: ~6 px across at the panel's camera [m]
+CAMERA_OFFSET = (0.7, -1.05, 0.6)  # camera - envelope centre, in envelope edges: the envelope fills the view
 
 
 def nice_scale(x: float) -> float:
@@ -65,6 +67,7 @@ class SceneDrawer:
         self.note = "starting"
         self.own = False  # True: this drawer created the Meshcat and draws the machine itself
         self._n_points = 0
+        self._z_drawn = None  # (stage readings, tip) the machine was last drawn at [m]
         self._fits_drawn: set = set()
         self._program_drawn = None
         self._clicks = {}
@@ -97,7 +100,7 @@ class SceneDrawer:
         from pydrake.geometry import Meshcat, Rgba
 
         mach = self.m.machine
-        parts = getattr(self.m, "_parts", None)
+        parts = getattr(self.m, "parts", None)
         station = getattr(parts, "station", None)
         mc = None
         if station is not None and hasattr(station, "parts"):
@@ -110,7 +113,9 @@ class SceneDrawer:
         else:
             self.note = "Drake MeshcatVisualizer: the MultibodyPlant with its workpieces"
         self.meshcat = mc
-        frame_view(mc, mach)
+        frame_view(mc, mach)  # grid and axes off, target on the envelope centre; then closer than the replay
+        c = np.asarray(mach.envelope_centre, float)
+        mc.SetCameraPose(c + float(mach.envelope_size) * np.asarray(CAMERA_OFFSET), c)
         a, b = envelope_edges(mach)
         mc.SetLineSegments("panel/envelope", a, b, 1.0, Rgba(0.2, 0.4, 0.9, 1.0))
         for name, key in BUTTONS:
@@ -151,23 +156,25 @@ class SceneDrawer:
         from pydrake.math import RigidTransform, RotationMatrix
 
         mc = self.meshcat
-        if self.own and np.all(np.isfinite(snap.z_reported)):
+        key = np.concatenate([np.asarray(snap.z_reported, float), np.asarray(snap.tip, float)])
+        moved = self._z_drawn is None or not np.array_equal(key, self._z_drawn)
+        if self.own and moved and np.all(np.isfinite(key)):  # at rest nothing is sent: the browser need not redraw
+            self._z_drawn = key
             mach = self.m.machine
             tip = np.asarray(snap.tip, float)
             P = K.pivot_points(mach, np.asarray(snap.z_reported, float)[None])[0]
             beam = float(mach.leg_max) + 0.02
-            if np.all(np.isfinite(tip)):
-                mc.SetTransform("panel/machine/tip", RigidTransform(tip))
-                for i in range(3):
-                    mc.SetTransform(f"panel/machine/pivot/{i}", RigidTransform(P[i]))
-                    u = (P[i] - tip) / np.linalg.norm(P[i] - tip)
-                    mc.SetTransform(f"panel/machine/beam/{i}",
-                                    RigidTransform(RotationMatrix.MakeFromOneVector(u, 2), tip + 0.5 * beam * u))
+            mc.SetTransform("panel/machine/tip", RigidTransform(tip))
+            for i in range(3):
+                mc.SetTransform(f"panel/machine/pivot/{i}", RigidTransform(P[i]))
+                u = (P[i] - tip) / np.linalg.norm(P[i] - tip)
+                mc.SetTransform(f"panel/machine/beam/{i}",
+                                RigidTransform(RotationMatrix.MakeFromOneVector(u, 2), tip + 0.5 * beam * u))
         pts = snap.points
         for p in pts[self._n_points:]:
             i = int(p.index)
             tip = np.asarray(p.tip, float)
-            mc.SetObject(f"panel/points/{i}/centre", Sphere(2.5e-4), Rgba(0.1, 0.7, 0.1, 1.0))
+            mc.SetObject(f"panel/points/{i}/centre", Sphere(POINT_RADIUS), Rgba(0.0, 0.8, 0.1, 1.0))
             mc.SetTransform(f"panel/points/{i}/centre", RigidTransform(tip))
             cov = np.asarray(p.cov, float)
             if cov.shape == (3, 3) and np.all(np.isfinite(cov)):

@@ -4,12 +4,13 @@
 
 * ``GET /``            the page (``page.html``: readouts, controls, the Meshcat view in a frame);
 * ``GET /api/state``   ``Panel.state()`` as JSON (the page polls it every 100 ms);
+* ``GET /api/alive``   an event stream the page keeps open while it lives (``Panel.stream_opened``
+  / ``stream_closed``: the browser closing it is the sign of a closed page, hidden tabs keep it);
 * ``POST /api/action`` ``{"action": "home" | "jog" | "goto" | "ptmeas" | "program" | "stop" | "clear", ...}``
   answers ``{"ok": bool, "message": str}`` (HTTP 200 either way; a refused action moved nothing).
 
-Every request counts as a sign of life of the page (``Panel.note_client``): with
-none for ``Panel.client_timeout`` s the panel stops what it started; the server
-keeps serving.
+A closed page stops what the panel started (its ``/api/alive`` stream closes; without
+such a stream: no request for ``Panel.client_timeout`` s); the server keeps serving.
 """
 from __future__ import annotations
 
@@ -19,6 +20,7 @@ from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 
 PAGE = Path(__file__).with_name("page.html")
+ALIVE_PERIOD = 0.25  # a closed page's /api/alive stream fails at the second write after it closed [s]
 
 
 def _json_default(o):
@@ -69,6 +71,7 @@ class PanelServer:
 
     def __init__(self, panel, host: str = "127.0.0.1", port: int = 0):
         self.panel = panel
+        self._closing = threading.Event()
         server = self
 
         class Handler(BaseHTTPRequestHandler):
@@ -90,11 +93,33 @@ class PanelServer:
                 path = self.path.split("?", 1)[0]
                 if path in ("/", "/index.html"):
                     self._send(200, PAGE.read_bytes(), "text/html; charset=utf-8")
+                elif path == "/api/alive":
+                    self._alive_stream()
                 elif path == "/api/state":
                     body = json.dumps(_clean(server.panel.state()), default=_json_default)
                     self._send(200, body.encode(), "application/json")
                 else:
                     self._send(404, b"not found", "text/plain")
+
+            def _alive_stream(self):
+                """Server-sent events, one every ALIVE_PERIOD s, for as long as the page keeps it open; a
+                write that fails (the browser closed the connection) ends it: ``Panel.stream_closed``."""
+                self.close_connection = True
+                self.send_response(200)
+                self.send_header("Content-Type", "text/event-stream")
+                self.send_header("Cache-Control", "no-store")
+                self.send_header("Connection", "close")
+                self.end_headers()
+                server.panel.stream_opened()
+                try:
+                    while not server._closing.is_set():
+                        self.wfile.write(f"data: {server.panel.m.snapshot().t:.3f}\n\n".encode())
+                        self.wfile.flush()
+                        server._closing.wait(ALIVE_PERIOD)
+                except OSError:  # BrokenPipe / ConnectionReset: the page is gone
+                    pass
+                finally:
+                    server.panel.stream_closed()
 
             def do_POST(self):
                 server.panel.note_client()
@@ -126,6 +151,7 @@ class PanelServer:
         return self
 
     def stop(self):
+        self._closing.set()
         self.httpd.shutdown()
         self.httpd.server_close()
         self._thread.join(5.0)

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from diagrams.ippdme import protocol as P
-from diagrams.ippdme.replay import NIST_SAME_STRUCTURE, Client, open_session, prg_lines, replay_nist, structure
+from diagrams.ippdme.replay import NIST_ALL, NIST_DIFFERENT, NIST_SAME_STRUCTURE, Client, first_tag, open_session, prg_lines, replay_nist, structure
 
 # The NIST suite's client programs and expected replies (tests/data/nist_ippdme/README.md).
 NIST_DIR = Path(__file__).resolve().parent / "data" / "nist_ippdme"
@@ -365,34 +365,42 @@ def test_nist_start_session_transcript(server):
 
 
 def test_nist_replay_structure(server):
-    """Every NIST session with a .res transcript (the replay of ``microcmm serve --selftest``)."""
+    """Every NIST session (all 60 .prg with their .res): the listed ones (``NIST_DIFFERENT``, with the
+    reason; tests/data/nist_ippdme/README.md) differ, each first at its listed tag; all others match."""
     srv, _, _ = server
-    results = replay_nist(srv.address[:2], data_dir=NIST_DIR)
-    assert [r.name for r in results] == list(NIST_SAME_STRUCTURE)
-    assert sorted(p.stem for p in NIST_DIR.glob("*.res")) == sorted(NIST_SAME_STRUCTURE)
+    assert sorted(p.stem for p in NIST_DIR.glob("*.res")) == list(NIST_ALL)
+    assert sorted(p.stem for p in NIST_DIR.glob("*.prg")) == list(NIST_ALL)
+    assert not set(NIST_SAME_STRUCTURE) & set(NIST_DIFFERENT)
+    results = replay_nist(srv.address[:2], names=NIST_ALL, data_dir=NIST_DIR)
+    differing = {r.name: first_tag(r.detail) for r in results if not r.matched}
+    assert differing == {k: v[0] for k, v in NIST_DIFFERENT.items()}, [r.row() for r in results if not r.matched]
     for r in results:
-        assert r.matched, r.row()
-        assert r.got == structure(prg_lines((NIST_DIR / f"{r.name}.res").read_text()))
+        assert "without CR LF" not in r.detail, r.row()
+        if r.matched:
+            assert r.got == structure(prg_lines((NIST_DIR / f"{r.name}.res").read_text()))
 
 
 def test_cli_selftest(capsys, tmp_path):
-    """``microcmm serve --selftest``: the table, exit 0; a session whose transcript differs: exit 1, named."""
+    """``microcmm serve --selftest DIR``: the table, exit 0 when every session matches or differs as listed;
+    a transcript changed (a new difference): exit 1, named. A few sessions (the full replay: above)."""
     import shutil
 
     from diagrams.cli import main
 
-    assert main(["serve", "--selftest"]) == 0
+    for n in ("StartSession", "IsHomed", "GetDMEVersion", "StopAllDaemons"):
+        for ext in (".prg", ".res"):
+            shutil.copy(NIST_DIR / f"{n}{ext}", tmp_path / f"{n}{ext}")
+    assert main(["serve", "--selftest", str(tmp_path)]) == 0
     out = capsys.readouterr().out
-    assert "15 of 15 sessions match" in out and all(f"{n} " in out for n in NIST_SAME_STRUCTURE)
-    # A copy of the suite with one transcript changed (IsHomed's 00020 without its data line)
-    for p in NIST_DIR.glob("*"):
-        shutil.copy(p, tmp_path / p.name)
+    assert "3 of 4 sessions match" in out and "1 differ as listed, 0 unexpected" in out
+    assert "StopAllDaemons" in out and "0512" in out
+    # IsHomed's 00020 without its data line: a new difference
     res = (tmp_path / "IsHomed.res").read_bytes()
     assert b"00020 # IsHomed(1)\r\n" in res
     (tmp_path / "IsHomed.res").write_bytes(res.replace(b"00020 # IsHomed(1)\r\n", b"", 1))
     assert main(["serve", "--selftest", str(tmp_path)]) == 1
     out = capsys.readouterr().out
-    assert "IsHomed" in out and "DIFFERENT" in out and "14 of 15" in out
+    assert "IsHomed" in out and "DIFFERENT" in out and "UNEXPECTED: not listed" in out and "2 of 4" in out
 
 
 @pytest.mark.parametrize("argv, words", [
@@ -408,3 +416,171 @@ def test_cli_serve_bad_input_is_named(argv, words, capsys):
 
     assert main(argv) == 2
     assert words in capsys.readouterr().err
+
+
+def _nums(data: str) -> list[float]:
+    """All numbers of a data line: X(1), Y(2), IJK(3, 4, 5) -> [1, 2, 3, 4, 5]."""
+    import re
+
+    return [float(x) for x in re.findall(r"[-+]?\d+\.?\d*(?:[eE][-+]?\d+)?", re.sub(r"[A-Za-z]+\(", "(", data))]
+
+
+def _rot_zxz(theta, psi, phi):
+    """Rz(psi) Rx(theta) Rz(phi) [deg]: the part axes (columns) in MachineCsy (I++ 1.4.3 SetCsyTransformation)."""
+    def rz(a):
+        c, s = np.cos(np.radians(a)), np.sin(np.radians(a))
+        return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
+
+    c, s = np.cos(np.radians(theta)), np.sin(np.radians(theta))
+    rx = np.array([[1.0, 0, 0], [0, c, -s], [0, s, c]])
+    return rz(psi) @ rx @ rz(phi)
+
+
+def test_tools_frames_and_daemons_end_to_end(server):
+    """Over TCP: FindTool / SetTool, tool not found (1502), PtMeas with NoTool / RefTool (2002), AlignTool,
+    GetCsyTransformation with a rotation, PtMeas in PartCsy (checked against the transform), GoTo with a
+    subset of axes, EnumProp, StopAllDaemons, GetPropE / GetErrStatusE answered during a GoTo, and
+    OnMoveReportE with Time(t) and Dis(d) (report spacing against the rate / distance)."""
+    srv, m, sc = server
+    c, _ = open_session(srv.address[:2], "00001 StartSession()")
+    try:
+        assert c.transaction("00002 Home()")[-1] == "00002 %"
+        # Tools
+        assert c.transaction('00003 FindTool("RefTool")') == ["00003 &", "00003 %"]
+        assert _data(c.transaction("00004 GetProp(FoundTool.Name(), FoundTool.AvrRadius())")) == \
+            ['FoundTool.Name("RefTool"), FoundTool.AvrRadius(0.000000)']
+        r = c.transaction('00005 FindTool("Probe9")')
+        assert [e[:2] for e in _errors(r)] == [(3, 1502)] and "Probe9" in _errors(r)[0][3], r
+        c.transaction("00006 ClearAllErrors()")
+        wp = sc.workpieces[0]
+        centre = np.asarray(m.machine.envelope_centre, float)
+        pole = (np.asarray(wp.position, float) + wp.radius * np.array([0, 0, 1.0]) - centre) * 1e3  # [mm]
+        for k, tool in enumerate(("NoTool", "RefTool")):
+            assert c.transaction(f'0001{k} SetTool("{tool}")') == [f"0001{k} &", f"0001{k} %"]
+            assert _data(c.transaction(f"0002{k} GetProp(Tool.Name())")) == [f'Tool.Name("{tool}")']
+            r = c.transaction(f"0003{k} PtMeas(X({pole[0]:.6f}), Y({pole[1]:.6f}), Z({pole[2]:.6f}), IJK(0, 0, 1))")
+            assert [e[:2] for e in _errors(r)] == [(3, 2002)], r
+            c.transaction(f"0004{k} ClearAllErrors()")
+        r = c.transaction('00015 SetTool("Nope")')
+        assert [e[1] for e in _errors(r)] == [1502]
+        c.transaction("00016 ClearAllErrors()")
+        assert c.transaction('00017 SetTool("Probe1")')[-1] == "00017 %"
+        assert _data(c.transaction("00018 AlignTool(0, 0.1, 1, 10)")) == ["IJK(0.000000, 0.000000, 1.000000)"]
+        r = c.transaction("00019 AlignTool(1, 0, 0, 10)")
+        assert [e[:2] for e in _errors(r)] == [(3, 2002)]
+        c.transaction("00050 ClearAllErrors()")
+
+        # EnumProp
+        assert _data(c.transaction("00051 EnumProp(Tool.GoToPar())")) == \
+            ['"Speed", "Property"', '"Speed", "Number"', '"Accel", "Property"', '"Accel", "Number"']
+
+        # GoTo with a subset of axes: the others stay
+        above = pole + np.array([3.0, -2.0, 6.0])
+        assert c.transaction(f"00052 GoTo(X({above[0]:.6f}), Y({above[1]:.6f}), Z({above[2]:.6f}))")[-1] == \
+            "00052 %"
+        assert c.transaction(f"00053 GoTo(Z({above[2] + 4:.6f}))") == ["00053 &", "00053 %"]
+        assert np.allclose(_nums(_data(c.transaction("00054 Get(X(), Y(), Z())"))[0]), above + [0, 0, 4], atol=1e-3)
+        assert c.transaction(f"00055 GoTo(Y({above[1] + 3:.6f}), X({above[0] - 1:.6f}))")[-1] == "00055 %"
+        assert np.allclose(_nums(_data(c.transaction("00056 Get(X(), Y(), Z())"))[0]), above + [-1, 3, 4], atol=1e-3)
+
+        # PartCsy with a rotation: GetCsyTransformation gives it back; PtMeas in part coordinates
+        origin, ang = np.array([5.0, -3.0, 2.0]), (30.0, 40.0, 50.0)  # theta, psi, phi [deg]
+        R = _rot_zxz(*ang)
+        c.transaction(f"00057 SetCsyTransformation(PartCsy, {origin[0]}, {origin[1]}, {origin[2]}, {ang[0]}, {ang[1]}, "
+                      f"{ang[2]})")
+        got = _data(c.transaction("00058 GetCsyTransformation(PartCsy)"))[0]
+        assert got.startswith("GetCsyTransformation(") and got.endswith(")"), got
+        assert np.allclose([float(x) for x in got[len("GetCsyTransformation("):-1].split(", ")],
+                           list(origin) + list(ang), atol=1e-6)
+        assert c.transaction("00060 SetCoordSystem(PartCsy)")[-1] == "00060 %"
+        pole_part = R.T @ (pole - origin)  # p_machine = origin + R p_part
+        n_part = R.T @ np.array([0, 0, 1.0])
+        here_part = R.T @ (above + [-1, 3, 4] - origin)
+        assert np.allclose(_nums(_data(c.transaction("00061 Get(X(), Y(), Z())"))[0]), here_part, atol=1e-3)
+        c.transaction("00062 OnPtMeasReport(X(), Y(), Z(), IJK())")
+        r = c.transaction(f"00063 PtMeas(X({pole_part[0]:.6f}), Y({pole_part[1]:.6f}), Z({pole_part[2]:.6f}), "
+                          f"IJK({n_part[0]:.9f}, {n_part[1]:.9f}, {n_part[2]:.9f}))")
+        assert not _errors(r), r
+        v = _nums(_data(r)[0])
+        assert np.linalg.norm(np.array(v[:3]) - pole_part) < 1e-3, (v, pole_part)  # 1 um, part coordinates
+        assert np.allclose(v[3:], n_part, atol=1e-6)
+        c.transaction("00064 SetCoordSystem(MachineCsy)")
+        c.transaction("00065 OnPtMeasReport(X(), Y(), Z())")
+
+        # Daemons: Time(t) and Dis(d) during a GoTo of 40 mm at 5 mm/s (sim time)
+        assert c.transaction("00066 SetProp(Tool.GoToPar.Speed(5))")[-1] == "00066 %"
+        start, goal = np.array([-20.0, 0.0, 20.0]), np.array([20.0, 0.0, 20.0])
+        c.transaction(f"00067 GoTo(X({start[0]}), Y({start[1]}), Z({start[2]}))")
+        t_rep, d_rep = 0.5, 2.0  # [s] simulated time, [mm]
+        assert c.transaction(f"E0068 OnMoveReportE(Time({t_rep}), X(), Y(), Z())")[-1] == "E0068 %"
+        assert c.transaction(f"E0069 OnMoveReportE(Dis({d_rep}), X(), Y(), Z())")[-1] == "E0069 %"
+        n0, n_ev = len(c.lines), len(m.events())
+        c.send(f"00070 GoTo(X({goal[0]}), Y({goal[1]}), Z({goal[2]}))")
+        c.wait(lambda ls: any(x.startswith("E0068 # ") for x in ls[n0:]), 60.0)
+        # event commands answer during the GoTo, before its %
+        c.send("E0071 GetPropE(Tool.GoToPar.Speed())")
+        c.send("E0072 GetErrStatusE()")
+        ls = c.wait(lambda ls: "00070 %" in ls[n0:], 120.0)[n0:]
+        assert ls.index("E0071 %") < ls.index("00070 %") and ls.index("E0072 %") < ls.index("00070 %")
+        assert "E0071 # Tool.GoToPar.Speed(5.000000)" in ls and "E0072 # ErrStatus(0)" in ls
+        assert not _errors([x for x in ls if x.startswith("00070 ")])
+        goto = [e for e in m.events()[n_ev:] if e.command == "GoTo"]
+        t_move = max(e.t for e in goto) - min(e.t for e in goto if e.status == "running")  # [s] sim
+        chunk, v_max = m.chunk, 10.23  # [s] snapshot period; [mm/s] the tip's bound (GoToPar.Speed Max)
+        pts_t = np.array([_nums(x[8:]) for x in ls if x.startswith("E0068 # ")])
+        pts_d = np.array([_nums(x[8:]) for x in ls if x.startswith("E0069 # ")])
+        # Time(t): one report per t of simulated time while moving (snapshots every chunk): the count
+        n_t = t_move / (np.ceil(t_rep / chunk - 1e-9) * chunk)
+        assert abs(len(pts_t) - n_t) <= 1.5, (len(pts_t), n_t, t_move)
+        # Dis(d): consecutive reports at least d apart, at most d + one chunk of travel
+        gaps = np.linalg.norm(np.diff(pts_d, axis=0), axis=1)
+        assert len(gaps) >= int(np.linalg.norm(goal - start) / (d_rep + v_max * chunk)) - 1, gaps
+        assert np.all(gaps >= d_rep - 1e-6) and np.all(gaps <= d_rep + v_max * chunk), gaps
+        # StopAllDaemons: both gone; again: 0512, a warning (no error state)
+        assert c.transaction("00073 StopAllDaemons()") == ["00073 &", "00073 %"]
+        assert [e[1] for e in _errors(c.transaction("00074 StopDaemon(E0068)"))] == [513]
+        c.transaction("00075 ClearAllErrors()")
+        r = c.transaction("00076 StopAllDaemons()")
+        assert [e[:2] for e in _errors(r)] == [(1, 512)]
+        assert _data(c.transaction("E0077 GetErrStatusE()")) == ["ErrStatus(0)"]
+        c.transaction("00078 SetProp(Tool.GoToPar.Speed(10.220322))")
+        assert c.transaction("09999 EndSession()")[-1] == "09999 %"
+    finally:
+        c.close()
+
+
+@pytest.mark.parametrize("argv, host, pace, warns", [
+    (["--realtime"], "127.0.0.1", "real time", False),
+    (["--as-fast-as-possible"], "127.0.0.1", "as fast as possible", False),
+    (["--as-fast-as-possible", "--host", "::1"], "::1", "as fast as possible", False),  # IPv6 loopback
+    (["--as-fast-as-possible", "--host", "0.0.0.0"], "127.0.0.1", "as fast as possible", True),
+])
+def test_cli_serve_smoke(argv, host, pace, warns):
+    """``microcmm serve`` as a process: it prints its address, a client runs a short session (Home, Get),
+    SIGTERM stops it with exit 0; a host that is not loopback gets the warning, loopback ones do not."""
+    import signal
+    import subprocess
+    import sys
+
+    p = subprocess.Popen([sys.executable, "-m", "diagrams.cli", "serve", "--port", "0", "--ideal", "--plant",
+                          "kinematic", "--quiet"] + argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        line = p.stdout.readline()
+        assert line.startswith("I++ DME 1.4 server on "), (line, p.stderr.read() if p.poll() is not None else "")
+        assert pace in line and "MachineCsy origin = envelope centre" in line
+        port = int(line.split(" on ")[1].split()[0].rsplit(":", 1)[1])
+        c, _ = open_session((host, port), "00001 StartSession()", timeout=30.0)
+        try:
+            assert c.transaction("00002 Home()", 120.0) == ["00002 &", "00002 %"]
+            assert len(_nums(_data(c.transaction("00003 Get(X(), Y(), Z())"))[0])) == 3
+            assert c.transaction("00004 EndSession()") == ["00004 &", "00004 %"]
+        finally:
+            c.close()
+        p.send_signal(signal.SIGTERM)
+        assert p.wait(30) == 0
+        err = p.stderr.read()
+        assert ("WARNING: listening on 0.0.0.0, not loopback" in err) == warns, err
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait(10)

@@ -18,10 +18,6 @@ from analysis import fits as FT
 
 
 def test_sphere_by_ptmeas_on_the_hardware_station_matches_program_run(monkeypatch, ipp_sphere_reference):
-    import functools
-
-    from diagrams import hardware_station
-    from hw_interface.adapter_base import AdapterConfig
     from diagrams.ippdme.replay import measure_points, open_session
     from diagrams.ippdme.server import DmeServer
     from diagrams.live_machine import SimMachine
@@ -32,15 +28,14 @@ def test_sphere_by_ptmeas_on_the_hardware_station_matches_program_run(monkeypatc
     # Liveness bounds for a shared, loaded test machine: the emulators are threads of this process, and
     # with other jobs on both cores (load average 20) a 0.2 s Zaber reply deadline and a 1 s silent laser stream
     # were seen at random (DeviceTimeout, StaleStream: the emulator threads starved, not the protocol).
-    monkeypatch.setattr(hardware_station, "AdapterConfig", functools.partial(
-        AdapterConfig, zaber_reply_timeout_s=2.0, laser_stale_s=2.0, probe_stale_s=2.0))
+    _liveness(monkeypatch, 2.0)
     # the twin's program run: tests/conftest.py (shared with tests/test_ippdme_session.py; faster probing
     # than the default job, the pattern's first N points, the kinematic plant)
     program, sc, ref = ipp_sphere_reference
     N_POINTS = program.features[0].n_points
     rb = ref.features[0].fit
     scp = scenario_with_part(sc, program)
-    with start_emulators(scp, backed_by_sim=True) as emu:
+    with start_emulators(scp, backed_by_sim=True, homed=True) as emu:  # stages homed earlier (the session Homes too)
         m = SimMachine(scp, hardware=True, urls=emu.urls, truth=emu.truth).start()
         try:
             assert m.machine is not None and m.snapshot().mode in ("INIT", "IDLE")
@@ -80,3 +75,103 @@ def test_sphere_by_ptmeas_on_the_hardware_station_matches_program_run(monkeypatc
           f"sigma (x, y, z, r) {np.round(sig * 1e6, 3)} um")
     assert np.all(np.abs(d_centre) < 3.0 * np.sqrt(2.0) * sig[:3]), (d_centre, sig)
     assert abs(d_radius) < 3.0 * np.sqrt(2.0) * sig[3], (d_radius, sig)
+
+
+def _liveness(monkeypatch, timeout_s: float):
+    """Liveness bounds for a loaded test machine (the emulators are threads of this process): every
+    adapter's reply / staleness deadline at ``timeout_s``. ``MakeHardwareStation`` passes the Zaber reply
+    timeout explicitly (from the scenario), so it is forced here, not defaulted."""
+    from diagrams import hardware_station
+    from hw_interface.adapter_base import AdapterConfig
+
+    def config(**kw):
+        kw.update(zaber_reply_timeout_s=timeout_s, laser_stale_s=timeout_s, probe_stale_s=timeout_s)
+        return AdapterConfig(**kw)
+
+    monkeypatch.setattr(hardware_station, "AdapterConfig", config)
+
+
+# (fault spec injected while a GoTo runs, I++ error number, words of its text); spec 1.4.3 section 8.2
+MOVING_FAULTS = [
+    ("zaber2:stall", 2502, ("Axis position error", "stage b stalled")),
+    ("laser1:no_target", 2503, ("Scale read head failure", "laser a out of range")),
+    ("zaber:mute", 503, ("Controller communications failure", "did not answer")),
+]
+
+
+def test_device_faults_over_ipp(monkeypatch):
+    """Device faults on the hardware station (sim-backed emulators, real time) reach the client as I++
+    errors with number, severity 3 and a readable text, the stages stopped: while a GoTo runs (a stalled
+    stage, a laser without a target, a chain that stops answering: within its reply timeout, not the
+    server's 900 s motion timeout), and while idle (a laser without a target: an E0000 error). One fresh
+    server and machine per fault on the same emulators (a device fault stays latched for a session)."""
+    import time
+
+    from diagrams.ippdme import protocol as P
+    from diagrams.ippdme.replay import open_session
+    from diagrams.ippdme.server import DmeServer, DmeSession
+    from diagrams.live_machine import SimMachine
+    from diagrams.scenario import load_scenario
+    from hw_interface.sim_backends import start_emulators
+
+    reply_timeout = 3.0  # [s] every adapter's deadline (a loaded machine starves the emulator threads)
+    _liveness(monkeypatch, reply_timeout)
+    sc = load_scenario(None, overrides=["components.ideal=true", "plant=kinematic"])
+    # a silent device: its deadline + the stage poll period (0.1 s) + the server's grace for a device fault
+    # the executor has not ended + two 0.05 s simulator chunks, on the real-time clock
+    silent_bound = reply_timeout + 0.1 + DmeSession.DEVICE_FAULT_GRACE + 0.1
+
+    def stopped(m):
+        """The stages at rest: every stage status idle or stalled, and the true tip still over 0.3 s."""
+        end = time.monotonic() + 3.0  # a stop from 4 mm/s at 50 mm/s^2 takes 0.08 s, + poll periods
+        while np.any(~np.isin(m.snapshot().stage_status, (0.0, 13.0))) and time.monotonic() < end:
+            time.sleep(0.02)
+        p0 = m.snapshot().true_tip
+        time.sleep(0.3)
+        return np.linalg.norm(m.snapshot().true_tip - p0) < 1e-7
+
+    with start_emulators(sc, backed_by_sim=True, homed=True) as emu:  # homed earlier in this power cycle
+        for spec, code, words in MOVING_FAULTS + [("laser2:no_target", None, ("Scale read head failure",
+                                                                                 "laser b out of range"))]:
+            emu.clear_faults()
+            m = SimMachine(sc, hardware=True, urls=emu.urls, truth=emu.truth).start()
+            srv = DmeServer(m, host="127.0.0.1", port=0).start()
+            try:
+                c, _ = open_session(srv.address[:2], "00001 StartSession()")
+                try:
+                    assert c.transaction("00002 Home()", 120)[-1] == "00002 %"
+                    assert c.transaction("00003 GoTo(X(-12), Y(0), Z(20))", 120)[-1] == "00003 %"
+                    if code is not None:  # while a GoTo runs
+                        c.send("00004 GoTo(X(12), Y(0), Z(20))")
+                        end = time.monotonic() + 30
+                        while m.snapshot().mode != "TRANSIT":
+                            assert time.monotonic() < end
+                            time.sleep(0.01)
+                        time.sleep(0.3)
+                        emu.inject(spec)
+                        t0 = time.monotonic()
+                        c.wait(lambda ls: "00004 %" in ls, 60.0)
+                        waited = time.monotonic() - t0
+                        errs = [P.parse_error(r[8:]) for r in c.lines if r.startswith("00004 !")]
+                        if code == 503:
+                            assert waited < silent_bound, (waited, silent_bound)
+                    else:  # at rest: an unsolicited error
+                        emu.inject(spec)
+                        c.wait(lambda ls: any(x.startswith("E0000 !") for x in ls), 30.0)
+                        errs = [P.parse_error(r[8:]) for r in c.lines if r.startswith("E0000 !")]
+                        code = 2503
+                    assert len(errs) == 1, c.lines[-6:]
+                    sev, num, _, text = errs[0]
+                    assert (num, sev) == (code, 3), (spec, errs[0])
+                    assert all(w in text for w in words), (spec, text)
+                    assert stopped(m), spec
+                    assert c.transaction("E0005 GetErrStatusE()")[1] == "E0005 # ErrStatus(1)"
+                    # commands after it: 0514 until ClearAllErrors
+                    r = c.transaction("00006 GoTo(X(0), Y(0), Z(20))")
+                    assert [e[1] for e in (P.parse_error(x[8:]) for x in r if x[6] == "!")] == [514], r
+                    assert stopped(m)
+                finally:
+                    c.close()
+            finally:
+                srv.stop()
+                m.stop()

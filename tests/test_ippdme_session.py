@@ -157,6 +157,10 @@ def test_aborte_stops_the_stages_at_the_next_tick(twin):
     try:
         c.transaction("00003 GoTo(X(-12), Y(0), Z(20))")
         n_ev = len(m.events())
+        hist = []  # (t, stage heights, stage status, true tip) at every snapshot (each 0.05 s chunk)
+        rec = lambda snap: hist.append((snap.t, np.array(snap.z_reported), np.array(snap.stage_status),
+                                        np.array(snap.true_tip)))
+        m.add_listener(rec)
         c.send("00004 GoTo(X(12), Y(0), Z(20))")
         end = time.monotonic() + 60
         while not any(e.command == "GoTo" and e.status == "running" for e in m.events()[n_ev:]):
@@ -172,7 +176,31 @@ def test_aborte_stops_the_stages_at_the_next_tick(twin):
         failed = next(e for e in ev if e.command == "GoTo" and e.status == "failed")
         # The executor takes the Abort at a tick and fails the GoTo (stop held) at that same tick.
         assert abort[0].status == "queued" and failed.t == abort[0].t
-        time.sleep(0.5)
+        # The stop reaches the stages within one control period of the tick that took the Abort (the
+        # executor's stop output at that tick; the stage model acts at its next update); from there a stage
+        # decelerates at its acceleration a from at most v_max: each stands by t_abort + period + update +
+        # v_max / a and travels at most v_max (period + update) + v_max^2 / (2 a) after t_abort. The
+        # simulation advances only while busy: woken chunk by chunk here to see the stages stand.
+        for _ in range(10):
+            m.wake()
+            time.sleep(0.05)
+        m.remove_listener(rec)
+        st, dev = m.machine.stage, m.scenario.devices.motors
+        v, a = dev.speed or st.max_speed, dev.acceleration or st.max_acceleration  # [m/s], [m/s^2]
+        period, upd = 1.0 / m.scenario.job.control_rate, dev.update_period
+        t_a = abort[0].t
+        t_stand = t_a + period + upd + v / a
+        before = [h for h in hist if h[0] <= t_a + 1e-9]
+        after = [h for h in hist if h[0] >= t_stand - 1e-9]
+        assert len(before) >= 2 and len(after) >= 3, ([h[0] for h in hist], t_a, t_stand)
+        assert np.any(before[-1][1] != before[-2][1])  # it was moving
+        travel = v * (t_a - before[-1][0] + period + upd) + v * v / (2 * a)  # [m] from the last snapshot before
+        assert np.all(np.abs(after[0][1] - before[-1][1]) <= travel + 1e-9), ((after[0][1] - before[-1][1]) * 1e6,
+                                                                            travel * 1e6)
+        for h in after:
+            assert np.array_equal(h[1], after[0][1]), (h[0], (h[1] - after[0][1]) * 1e9)
+            assert np.linalg.norm(h[3] - after[0][3]) < 1e-12, (h[0], h[3] - after[0][3])
+            assert np.all(h[2] == 0.0), (h[0], h[2])
         s1 = m.snapshot()
         time.sleep(0.3)
         s2 = m.snapshot()
@@ -324,3 +352,62 @@ def test_set_motion_params_on_the_executor(twin):
         assert ev is not None and ev.status == C.FAILED and text in ev.reason, ev
     ev = m.wait(m.put(C.SetMotionParams(values=(("transit_speed", 0.0),))).id, 30)
     assert ev is not None and ev.status == C.DONE
+
+
+def _first_session(srv, tag="00001"):
+    """One connection, no retry: StartSession must be answered (not refused with E0000)."""
+    c = Client(srv.address[:2])
+    c.send(f"{tag} StartSession()")
+    try:
+        ls = c.wait(lambda ls: f"{tag} %" in ls or any(x.startswith("E0000 ") for x in ls), 10.0)
+    except ConnectionError as e:
+        c.close()
+        raise AssertionError(f"refused: {e}") from None
+    assert f"{tag} %" in ls and not any(x.startswith("E0000 ") for x in ls), ls
+    return c
+
+
+def test_reconnect_at_once_after_end_session_and_after_a_drop(twin):
+    """CMM software reconnects right after EndSession (or after its connection broke): the server
+    finishes the old session's teardown before it decides, so the new client is not refused."""
+    srv, m = twin
+    for k in range(5):
+        c = _first_session(srv)
+        assert c.transaction("00002 EndSession()")[-1] == "00002 %"
+        c.close()
+    for k in range(3):  # dropped mid-motion: the teardown stops the machine, then the next client gets in
+        c = _first_session(srv)
+        assert c.transaction("00002 Home()")[-1] == "00002 %"
+        c.send("00003 GoTo(X(10), Y(5), Z(10))" if k % 2 == 0 else "00003 GoTo(X(-10), Y(-5), Z(15))")
+        time.sleep(0.05)
+        c.close()
+    c = _first_session(srv)
+    c.close()
+
+
+def test_pending_commands_after_a_severe_error_are_aborted(twin):
+    """Spec 1.4.3 section 6.2.5: after an error of severity >= 2 the server aborts all pending
+    transactions: every command queued behind the failed one gets 0006 (after its %); ClearAllErrors
+    (which the client may send in that state) is kept and runs."""
+    srv, m = twin
+    c = _session(srv)
+    try:
+        wp = m.scenario.workpieces[0]
+        centre = np.asarray(m.machine.envelope_centre, float)
+        p = (np.asarray(wp.position, float) + (wp.radius + 0.02) * np.array([0, 0, 1.0]) - centre) * 1e3
+        n0 = len(c.lines)
+        c.send(f"00003 PtMeas(X({p[0]:.6f}), Y({p[1]:.6f}), Z({p[2]:.6f}), IJK(0, 0, 1))")  # no surface: 1006
+        for line in ("00004 Get(X(), Y(), Z())", "00005 GoTo(Z(30))", "00006 ClearAllErrors()",
+                     "00007 IsHomed()"):
+            c.send(line)
+        ls = c.wait(lambda ls: "00007 %" in ls[n0:], 120.0)[n0:]
+        assert [e[1] for e in _errors([x for x in ls if x.startswith("00003 ")])] == [1006]
+        for tag in ("00004", "00005", "00007"):  # all pending at the error (IsHomed too: sent before it ran)
+            mine = [x for x in ls if x.startswith(tag + " ")]
+            assert [e[:2] for e in _errors(mine)] == [(2, 6)] and mine[-1] == f"{tag} %", mine
+            assert ls.index(f"{tag} %") > ls.index("00003 %")
+        assert [x for x in ls if x.startswith("00006 ")] == ["00006 &", "00006 %"]
+        assert c.transaction("00008 IsHomed()") == ["00008 &", "00008 # IsHomed(1)", "00008 %"]
+        assert _errors(c.transaction("00009 GoTo(Z(30))")) == []  # the error cleared by the kept ClearAllErrors
+    finally:
+        c.close()

@@ -114,7 +114,11 @@ def run(args) -> int:
     if args.hardware and args.emulate:
         from hw_interface.sim_backends import start_emulators
 
-        emu = start_emulators(scenario, backed_by_sim=True)
+        # Stages homed earlier in this power cycle (homed=True, explicit): SimMachine's pre-flight
+        # (hardware_job.HardwareSession.open(preflight=dict(home=False))) refuses unhomed stages, and the
+        # I++ Home() is the executor's park move, not the stages' reference homing. Unhomed emulators
+        # (the realistic power-up) need that pre-flight to home them first (as measure --home does).
+        emu = start_emulators(scenario, backed_by_sim=True, homed=True)
         urls = dict(emu.urls)
         log("emulators (backed by the simulation): " + ", ".join(f"{k} {v}" for k, v in urls.items()))
     try:
@@ -138,10 +142,22 @@ def run(args) -> int:
             emu.stop()
 
 
+def _is_loopback(host: str) -> bool:
+    """127.0.0.0/8, ::1 or localhost."""
+    import ipaddress
+
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
 def _serve(args, scenario, machine, log) -> int:
     from diagrams.ippdme.server import DmeServer
 
-    if args.host not in ("127.0.0.1", "localhost", "::1"):
+    if not _is_loopback(args.host):
         print(f"microcmm serve: WARNING: listening on {args.host}, not loopback: any host that reaches this port "
               "can move the machine", file=sys.stderr, flush=True)
     try:

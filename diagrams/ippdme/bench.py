@@ -11,10 +11,10 @@
   after a warm-up; the server process's traced Python memory (tracemalloc: all of it, split into what
   the simulator thread allocated, which grows with simulated time whoever is connected, and the rest:
   the server, its threads, the clients' results) and its peak RSS (resource) before and after.
-* **PtMeas time per point through the server** against the executor's own: the same 5 points on the
-  sphere (kinematic plant, ideal components, as fast as possible) once as PtMeas lines over TCP and once
-  as executor commands put straight on the machine's queue, wall time per point, the ratio (target
-  within 1.10).
+* **PtMeas time per point through the server** against the executor's own: the same 6 points on the
+  sphere (kinematic plant, ideal components, as fast as possible, one machine) as PtMeas lines over TCP
+  and as executor commands put straight on the machine's queue, in passes ordered executor, server,
+  server, executor (load drift cancels), wall time per point, the ratio (target within 1.10).
 """
 from __future__ import annotations
 
@@ -86,6 +86,12 @@ def _client(address, n: int, lines, pre=(), nowait=(), go=None) -> dict:
 def _stats(ts) -> dict:
     a = np.asarray(ts, float) * 1e3
     return {"median_ms": float(np.median(a)), "p99_ms": float(np.percentile(a, 99)), "max_ms": float(a.max())}
+
+
+def _cpu_s() -> float:
+    """User + system CPU time of this process, all threads [s]."""
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
 
 
 def _rss_mb() -> float:
@@ -169,7 +175,13 @@ def round_trip_benchmarks(quick: bool = False) -> dict:
 
 
 def ptmeas_benchmarks(quick: bool = False) -> dict:
-    """Wall time per PtMeas through the server against the same points put on the executor directly."""
+    """Wall time per PtMeas through the server against the same points put on the executor directly.
+
+    One machine (kinematic plant, ideal components, as fast as possible) with the server on it; passes
+    over the same points in the order executor, server, server, executor (ABBA: a drift of the machine's
+    load between passes cancels to first order), each pass from the Home pose (untimed), after an untimed
+    warm-up point each way. Returns the
+    wall and simulated time per point of each way (sums over its passes) and their ratios."""
     from diagrams.ippdme.replay import measure_points, open_session
     from diagrams.ippdme.server import DmeServer
     from diagrams.live_machine import SimMachine
@@ -179,44 +191,65 @@ def ptmeas_benchmarks(quick: bool = False) -> dict:
     from systems import commands as C
 
     n_pts = 3 if quick else 6
+    order = ("executor", "server") if quick else ("executor", "server", "server", "executor")
     program = load_program("sphere")
     sc = scenario_with_part(load_scenario(None, overrides=["components.ideal=true", "plant=kinematic"]), program)
-    out = {"points": n_pts}
-    for way in ("executor", "server"):
-        m = SimMachine(sc, plant="kinematic", realtime=False).start()
+    out = {"points": n_pts, "passes": len(order)}
+    wall = {"executor": 0.0, "server": 0.0}
+    sim = {"executor": 0.0, "server": 0.0}
+    cpu = {"executor": 0.0, "server": 0.0}  # this process's CPU time (all threads): robust to other jobs' load
+    passes = []
+    m = SimMachine(sc, plant="kinematic", realtime=False).start()
+    try:
+        rb = float(m.machine.probe.stylus_ball_radius)
+        plan = plan_features(program, rb)[0]
+        idx = np.linspace(0, len(plan.surface) - 1, n_pts).round().astype(int)
+        surface, normals = plan.surface[idx], plan.normals[idx]
+        centre = np.asarray(m.machine.envelope_centre, float)
+        srv = DmeServer(m, host="127.0.0.1", port=0).start()
         try:
-            rb = float(m.machine.probe.stylus_ball_radius)
-            plan = plan_features(program, rb)[0]
-            idx = np.linspace(0, len(plan.surface) - 1, n_pts).round().astype(int)
-            surface, normals = plan.surface[idx], plan.normals[idx]
-            centre = np.asarray(m.machine.envelope_centre, float)
-            if way == "executor":
-                ev = m.wait(m.put(C.Home()).id, 600)
-                assert ev is not None and ev.status == C.DONE, ev
-                t_sim0, t0 = m.snapshot().t, time.perf_counter()
-                for p, nrm in zip(surface, normals):
-                    c = m.put(C.PtMeas(nominal=tuple(p + rb * nrm), direction=tuple(-nrm)))
-                    ev = m.wait(c.id, 600)
+            cl, _ = open_session(srv.address[:2], "00001 StartSession()")
+            try:
+                measure_points(cl, np.zeros((0, 3)), np.zeros((0, 3)), first_tag=10)  # tool, report, Home
+                # warm-up (untimed): the first PtMeas of a fresh machine is slow (caches, first plans:
+                # a first timed pass measured 3.4 s per point against 2.0-2.2 s for the later ones)
+                for way in ("executor", "server"):
+                    m.wait(m.put(C.Home()).id, 600)
+                    if way == "executor":
+                        m.wait(m.put(C.PtMeas(nominal=tuple(surface[0] + rb * normals[0]),
+                                              direction=tuple(-normals[0]))).id, 600)
+                    else:
+                        measure_points(cl, (surface[:1] - centre) * 1e3, normals[:1], first_tag=50, home=False)
+                for k, way in enumerate(order):
+                    ev = m.wait(m.put(C.Home()).id, 600)  # the same start pose for every pass (untimed)
                     if ev is None or ev.status != C.DONE:
-                        raise RuntimeError(f"PtMeas failed: {ev}")
-                wall = time.perf_counter() - t0
-            else:
-                srv = DmeServer(m, host="127.0.0.1", port=0).start()
-                try:
-                    cl, _ = open_session(srv.address[:2], "00001 StartSession()")
-                    try:
-                        measure_points(cl, np.zeros((0, 3)), np.zeros((0, 3)), first_tag=10)  # tool, report, Home
-                        t_sim0, t0 = m.snapshot().t, time.perf_counter()
-                        measure_points(cl, (surface - centre) * 1e3, normals, first_tag=100, home=False)
-                        wall = time.perf_counter() - t0
-                    finally:
-                        cl.close()
-                finally:
-                    srv.stop()
-            out[f"{way}_wall_per_point_s"] = wall / n_pts
-            out[f"{way}_sim_per_point_s"] = (m.snapshot().t - t_sim0) / n_pts
+                        raise RuntimeError(f"Home failed: {ev}")
+                    t_sim0, t0, c0 = m.snapshot().t, time.perf_counter(), _cpu_s()
+                    if way == "executor":
+                        for p, nrm in zip(surface, normals):
+                            ev = m.wait(m.put(C.PtMeas(nominal=tuple(p + rb * nrm), direction=tuple(-nrm))).id, 600)
+                            if ev is None or ev.status != C.DONE:
+                                raise RuntimeError(f"PtMeas failed: {ev}")
+                    else:
+                        measure_points(cl, (surface - centre) * 1e3, normals, first_tag=100 + 50 * k, home=False)
+                    dw, ds, dc = time.perf_counter() - t0, m.snapshot().t - t_sim0, _cpu_s() - c0
+                    wall[way] += dw
+                    sim[way] += ds
+                    cpu[way] += dc
+                    passes.append(f"{way}:{dw / n_pts:.3f}/{dc / n_pts:.3f}")
+            finally:
+                cl.close()
         finally:
-            m.stop()
+            srv.stop()
+    finally:
+        m.stop()
+    n_way = len(order) // 2 * n_pts
+    for way in ("executor", "server"):
+        out[f"{way}_wall_per_point_s"] = wall[way] / n_way
+        out[f"{way}_sim_per_point_s"] = sim[way] / n_way
+        out[f"{way}_cpu_per_point_s"] = cpu[way] / n_way
+    out["wall_cpu_per_point_by_pass_s"] = " ".join(passes)
+    out["server_vs_executor_cpu"] = out["server_cpu_per_point_s"] / out["executor_cpu_per_point_s"]
     out["server_vs_executor_wall"] = out["server_wall_per_point_s"] / out["executor_wall_per_point_s"]
     out["server_vs_executor_sim"] = out["server_sim_per_point_s"] / out["executor_sim_per_point_s"]
     return out

@@ -8,9 +8,10 @@ compares the replies' *structure* with the ``.res`` transcript: per tag, the
 order of ``&``, ``#``, ``!`` and ``%`` (runs of ``#`` counted as one: the data
 items depend on the machine). ``selftest()`` (``microcmm serve --selftest``)
 starts an in-process server on the twin (kinematic plant, ideal components, as
-fast as possible, a free loopback port), replays, prints a table and returns
-the exit code (0 all matched, 1 a difference). ``tests/test_ippdme.py`` calls
-the same functions.
+fast as possible, a free loopback port), replays every session, prints a table
+and returns the exit code (0 when each session matches or differs exactly as
+``NIST_DIFFERENT`` lists, with its reason; 1 otherwise). ``tests/test_ippdme.py``
+calls the same functions.
 
 ``Client`` is a line client with a reader thread (``send``, ``wait``,
 ``transaction``); ``open_session`` retries the first line while the previous
@@ -28,11 +29,58 @@ from pathlib import Path
 NIST_DIR = Path(__file__).resolve().parents[2] / "tests" / "data" / "nist_ippdme"
 
 # NIST programs whose replies do not depend on the NIST simulator's machine and world:
-# the same tags with the same & / # / ! / % sequence (runs of # collapsed). Every .res
-# file of tests/data/nist_ippdme/ is one of these.
-NIST_SAME_STRUCTURE = ("StartSession", "EndSession", "EnableUser", "DisableUser", "EnumTools", "GetChangeToolAction",
-                       "GetDMEVersion", "GetErrStatusE", "GetErrorInfo", "GetMachineClass", "GetXtdErrStatus",
-                       "Home", "IsHomed", "IsUserEnabled", "StopDaemon")
+# the same tags with the same & / # / ! / % sequence (runs of # collapsed).
+NIST_SAME_STRUCTURE = ("DisableUser", "EnableUser", "EndSession", "EnumTools", "GetChangeToolAction", "GetDMEVersion",
+                       "GetErrStatusE", "GetErrorInfo", "GetMachineClass", "GetXtdErrStatus", "GoTo_Test", "Home",
+                       "Home_Test", "IsHomed", "IsUserEnabled", "StartSession", "StopDaemon")
+
+_ROTARY = "rotary table commands (0501): a 3-axis parallel machine has none"
+_HEAD = "R() / Tool.A/B/C axes (0506): no rotary table, no articulated head; the rest follows in the error state (0514)"
+_TOOL = "NIST's tool \"BaseTool\" (1502): our tools are Probe1, NoTool, RefTool; 0514 / 0508 follow"
+_CSY = "MoveableMachineCsy / MultipleArmCsy / Jog / Sensor csys (0506): only MachineCsy and PartCsy; 0514 follows"
+_LIMIT = "values beyond our machine's limits (GoToPar.Speed max 10.22 mm/s, Accel max 50 mm/s^2): clamped with the " \
+         "warning 0504 (severity 1); NIST's simulator has other limits"
+_SCAN = "scanning (0501): the TP8 is a touch-trigger probe"
+_STYLUS = "AlignTool to a vector off +z (2002): the stylus is fixed vertical; 0514 follows"
+# Sessions whose replies differ from the .res in structure, with the first differing tag and why. The test
+# (tests/test_ippdme.py) asserts that exactly these differ, each first at this tag: a new difference fails.
+NIST_DIFFERENT = {
+    "AbortE": ("00005", "the .res answers the program's event tags E0005 / E0010 under 00005 / 00010 (the NIST "
+                        "transcript does not match its own .prg); we answer under the tags sent"),
+    "AbortE_TestWhileMoving": ("E0060", "its GoTo(X(20), Y(40), Z(60)) is outside our envelope (+-50 mm about the "
+                                        "centre): 1008, no motion, so no OnMoveReportE data from E0060"),
+    "AlignPart": ("00010", _ROTARY), "CenterPart": ("00010", _ROTARY), "TiltPart": ("00010", _ROTARY),
+    "TiltCenterPart": ("00010", _ROTARY),
+    "AlignTool": ("00010", _STYLUS), "allResOK": ("00101", _STYLUS + "; then rotary, CollisionVolume, scanning"),
+    "ChangeTool": ("00010", _TOOL), "FindTool": ("00010", _TOOL), "SetTool": ("00010", _TOOL),
+    "EnumAllProp": ("00005", _TOOL),
+    "EnumProp": ("00005", _TOOL + "; and the .res stops after tag 00030 (no replies for the rest)"),
+    "ClearAllErrors": ("00005", "the .res answers the program's event tag E0005 under 00005 (as AbortE)"),
+    "DCXpart": ("E0001", _HEAD), "Get": ("00010", _HEAD), "GoTo": ("00090", _HEAD),
+    "OnMoveReportE": ("E0010", _HEAD), "OnPtMeasReport": ("00010", _HEAD),
+    "GetCoordSystem": ("00015", _CSY), "SetCoordSystem": ("00015", _CSY), "SetCsyTransformation": ("00056", _CSY),
+    "GetCsyTransformation": ("00010", _CSY),
+    "GetProp": ("00090", "Tool.CollisionVolume (0506): the executor keeps the stylus clear itself"),
+    "GetPropE": ("E0090", "Tool.CollisionVolume (0506): the executor keeps the stylus clear itself"),
+    "LockAxis": ("00010", "LockAxis (0501): the parallel kinematics cannot lock a Cartesian axis"),
+    "ReQualify": ("00010", "ReQualify (0501): qualification is microcmm simulate --qualify"),
+    "OnScanReport": ("00010", _SCAN), "ScanInCylEndIsPlane": ("00010", _SCAN), "ScanInCylEndIsSphere": ("00010", _SCAN),
+    "ScanInPlaneEndIsCyl": ("00010", _SCAN), "ScanInPlaneEndIsPlane": ("00010", _SCAN),
+    "ScanInPlaneEndIsSphere": ("00010", _SCAN), "ScanOnCircle": ("00010", _SCAN), "ScanOnCircleHint": ("00010", _SCAN),
+    "ScanOnLine": ("00010", _SCAN), "ScanOnLineHint": ("00010", _SCAN), "ScanUnknownHint": ("00010", _SCAN),
+    "PtMeas": ("00040", _LIMIT + "; then PtMeas at NIST coordinates with no surface there (1006, retracted), "
+                        "0514 after it"),
+    "SetProp": ("00010", _LIMIT), "numbersCmdOK": ("00020", _LIMIT + "; Speed 0.5 is inside ours (NIST: 0504)"),
+    "StopAllDaemons": ("00010", "StopAllDaemons with none active: the spec's warning 0512 (severity 1)"),
+    "allCmdOK": ("00030", "every kind above: rotary table, fixed stylus, BaseTool, R() / Tool.A, other csys, "
+                          "CollisionVolume, scanning"),
+}
+NIST_ALL = tuple(sorted(NIST_SAME_STRUCTURE + tuple(NIST_DIFFERENT)))
+
+
+def first_tag(detail: str) -> str:
+    """The tag a ``ReplayResult.detail`` names first ("tag 00010: ..." -> "00010"), or ""."""
+    return detail.split()[1].rstrip(":") if detail.startswith("tag ") else ""
 
 
 def prg_lines(text: str) -> list[str]:
@@ -236,27 +284,40 @@ def twin_server(scenario=None, plant: str = "kinematic"):
 
 
 def selftest(data_dir=NIST_DIR, out=print, scenario=None) -> int:
-    """``microcmm serve --selftest``: the NIST sessions against an in-process server; 0 all matched, 1 not."""
+    """``microcmm serve --selftest``: every NIST session with a .res in ``data_dir`` against an in-process
+    server. Exit 0 when each one matches or differs exactly as ``NIST_DIFFERENT`` lists (its first differing
+    tag), 1 otherwise (a new difference, or a listed one that changed)."""
     data_dir = Path(data_dir)
     n_files, bad = all_programs_parse(data_dir)
+    names = sorted(p.stem for p in data_dir.glob("*.res") if (data_dir / f"{p.stem}.prg").exists())
     srv, m = twin_server(scenario)
     try:
         t0 = time.perf_counter()
-        results = replay_nist(srv.address[:2], data_dir=data_dir)
+        results = replay_nist(srv.address[:2], names=names, data_dir=data_dir)
         wall = time.perf_counter() - t0
     finally:
         srv.stop()
         m.stop()
     out(f"NIST I++ DME test suite sessions ({data_dir}) against the server (twin, kinematic plant, ideal components):")
     out(f"{'session':22s} {'result':9s} {'lines':>5s} {'replies':>7s}  difference")
+    unexpected = []
     for r in results:
         out(r.row())
+        listed = NIST_DIFFERENT.get(r.name)
+        if r.matched and listed is None:
+            continue
+        if not r.matched and listed is not None and first_tag(r.detail) == listed[0]:
+            out(f"{'':22s} listed: {listed[1]}")
+            continue
+        unexpected.append(r.name)
+        out(f"{'':22s} UNEXPECTED: " + ("listed as differing at tag " + listed[0] if listed else "not listed"))
     n_ok = sum(r.matched for r in results)
-    out(f"{n_ok} of {len(results)} sessions match their .res transcript in structure ({wall:.1f} s); "
+    out(f"{n_ok} of {len(results)} sessions match their .res transcript in structure, "
+        f"{len(results) - n_ok - len(unexpected)} differ as listed, {len(unexpected)} unexpected ({wall:.1f} s); "
         f"{n_files} .prg programs, {n_files and (n_files - len({b.split(':')[0] for b in bad}))} parse in full")
     for b in bad:
         out(f"  does not parse: {b}")
-    return 0 if n_ok == len(results) and not bad else 1
+    return 0 if not unexpected and not bad else 1
 
 
 # --------------------------------------------------------------------------

@@ -46,25 +46,48 @@ KNOWN_CSY = ("MachineCsy", "MoveableMachineCsy", "MultipleArmCsy", "PartCsy", "J
 # --------------------------------------------------------------------------
 # Mapping executor failures to I++ errors
 # --------------------------------------------------------------------------
-def executor_error(reason: str) -> P.DmeError:
+# Driver exceptions (``HardwareFault.kind``) meaning the device stopped answering or its link broke.
+SILENT_DEVICE = ("DeviceTimeout", "StaleStream", "SerialException", "did not answer", "stopped answering",
+                 "not streaming", "closed")
+
+
+def executor_error(reason: str, hardware_fault: str = "") -> P.DmeError:
+    """The I++ error (spec 1.4.3 section 8.2) for an executor failure ``reason``; ``hardware_fault``:
+    the device's own cause on the machine (``Snapshot.hardware_fault``), appended to the text.
+
+    Device faults (severity 3: the stages are stopped and the user must look; ClearAllErrors recovers):
+    a device that stops answering -> 0503 "Controller communications failure" (the spec's default 9,
+    "fatal server error", lowered: the server runs on and recovers when the device answers again); a
+    stalled stage -> 2502 "Axis position error"; a laser without a valid reading (our scales) -> 2503
+    "Scale read head failure" (default 9, lowered likewise); probe overtravel (the stylus pushed past its
+    trigger travel: it ran into something; the executor's emergency stop) -> 2504 "Collision"."""
     r = reason.lower()
+    hw = hardware_fault
     if "aborted by" in r or "stopped by" in r or "cancelled" in r:
-        return P.DmeError(6, reason)
-    if "did not trigger" in r:
-        return P.DmeError(1006, reason)
-    if "unexpected probe trigger" in r:
-        return P.DmeError(1001, reason)
-    if "overtravel" in r:
-        return P.DmeError(2001, reason)
-    if "stalled" in r or "laser" in r:
-        return P.DmeError(2502, reason)
-    if "unreachable" in r or "envelope" in r or "travel" in r:
-        return P.DmeError(1008, reason)
-    if "safe path" in r or "keep-out" in r:
-        return P.DmeError(2504, reason)
-    if "fault state" in r:
-        return P.DmeError(1000, reason)
-    return P.DmeError(511, reason)
+        e = P.DmeError(6, reason)
+    elif hw and any(k.lower() in hw.lower() for k in SILENT_DEVICE):
+        e = P.DmeError(503, reason, severity=3)
+    elif "did not trigger" in r:
+        e = P.DmeError(1006, reason)
+    elif "unexpected probe trigger" in r:
+        e = P.DmeError(1001, reason)
+    elif "overtravel" in r:
+        e = P.DmeError(2504, reason)
+    elif "stalled" in r:
+        e = P.DmeError(2502, reason)
+    elif "laser" in r:
+        e = P.DmeError(2503, reason, severity=3)
+    elif "unreachable" in r or "envelope" in r or "travel" in r:
+        e = P.DmeError(1008, reason)
+    elif "safe path" in r or "keep-out" in r:
+        e = P.DmeError(2504, reason)
+    elif "fault state" in r:
+        e = P.DmeError(1000, reason)
+    else:
+        e = P.DmeError(511, reason)
+    if hw:
+        e = P.DmeError(e.code, f"{e.detail}; cause: {hw}", e.severity)
+    return e
 
 
 @dataclass
@@ -84,6 +107,10 @@ class DmeSession:
     """I++ DME 1.4 commands on the executor. ``send(line)`` writes one line (without CR LF)."""
 
     MOTION_TIMEOUT = 900.0  # wall seconds a single motion command may take
+    # [s] a device fault (Snapshot.hardware_fault) the executor has not turned into a failed command
+    # within this ends the command with the device's error: SimMachine stops the stages 0.5 s after
+    # such a fault; the executor's own FAULT path normally ends the command within one tick.
+    DEVICE_FAULT_GRACE = 1.0
 
     def __init__(self, machine: SimMachine, send):
         self.m = machine
@@ -161,6 +188,7 @@ class DmeSession:
         if self._running_cid is not None:
             self.m.put(C.Stop())
         self._closed.set()
+        self._q.put(None)  # wakes the worker at once
         self._worker.join(5.0)
 
     # ---------------------------------------------------------------- execution
@@ -170,6 +198,8 @@ class DmeSession:
                 cmd = self._q.get(timeout=0.1)
             except queue.Empty:
                 continue
+            if cmd is None:  # close()
+                break
             self._current = cmd
             try:
                 self._execute(cmd)
@@ -177,6 +207,8 @@ class DmeSession:
                 self._current = None
 
     def _note_error(self, e: P.DmeError, cause: str = ""):
+        if e.code == 514 and self.error_state:  # keep the error that put the server in its error state
+            return
         if e.needs_clear:
             with self._lock:
                 self.error_state = True
@@ -197,13 +229,39 @@ class DmeSession:
                 raise P.DmeError(501, cmd.name)
             handler(cmd)
         except P.DmeError as e:
+            err = e
             self.send(P.error(cmd.tag, e, cmd.line))
             self._note_error(e, cmd.line)
         except Exception as e:  # a bug must not kill the session
             err = P.DmeError(511, f"{type(e).__name__}: {e}")
             self.send(P.error(cmd.tag, err, cmd.line))
             self._note_error(err, cmd.line)
+        else:
+            self.send(P.done(cmd.tag))
+            return
         self.send(P.done(cmd.tag))
+        if err.needs_clear and not cmd.event:
+            self._flush_pending(err)
+
+    # Pending commands a severe error does not abort: those the spec lets the client send next (6.2.5).
+    KEEP_AFTER_ERROR = {"ClearAllErrors", "GetXtdErrStatus", "GetErrStatusE"}
+
+    def _flush_pending(self, err: P.DmeError):
+        """Spec 6.2.5: after an error of severity >= 2 the server aborts all pending transactions:
+        each queued command gets 0006 and its %, after the failed command's %."""
+        keep = []
+        while True:
+            try:
+                q = self._q.get_nowait()
+            except queue.Empty:
+                break
+            if q is None or q.name in self.KEEP_AFTER_ERROR:
+                keep.append(q)
+            else:
+                self.send(P.error(q.tag, P.DmeError(6, f"pending after error {err.code:04d}"), q.line))
+                self.send(P.done(q.tag))
+        for q in keep:
+            self._q.put(q)
 
     def _data(self, cmd: P.Command, text: str):
         self.send(P.data(cmd.tag, text))
@@ -217,8 +275,26 @@ class DmeSession:
         c = self.m.put(command)
         self._running_cid = c.id
         try:
-            ev = self.m.wait(c.id, timeout if timeout is not None else self.MOTION_TIMEOUT,
-                             cancelled=self._closed.is_set)
+            hw_since = [None]
+            hw_before = self.m.snapshot().hardware_fault  # latched before: the executor refuses on its own
+
+            def give_up() -> bool:  # the client went away, or a new device fault the executor does not end
+                if self._closed.is_set():
+                    return True
+                hw = self.m.snapshot().hardware_fault
+                if not hw or hw == hw_before:
+                    return False
+                now = time.monotonic()
+                hw_since[0] = hw_since[0] or now
+                return now - hw_since[0] > self.DEVICE_FAULT_GRACE
+
+            ev = self.m.wait(c.id, timeout if timeout is not None else self.MOTION_TIMEOUT, cancelled=give_up)
+            if ev is None and hw_since[0] is not None and not self._closed.is_set():
+                self.m.put(C.Stop())  # (SimMachine has stopped the stages already: 0.5 s after the fault)
+                snap = self.m.snapshot()
+                self._fault_seen = snap.fault
+                raise executor_error(f"{command.name} {c.id} ended by a device fault (the stages stopped)",
+                                     snap.hardware_fault or "a device fault")
             if ev is None:
                 if self._closed.is_set():
                     self.m.put(C.Stop())  # (close() sent one too, unless this command started after it)
@@ -228,10 +304,7 @@ class DmeSession:
             if ev.status == C.FAILED:
                 snap = self.m.snapshot()
                 self._fault_seen = snap.fault
-                err = executor_error(ev.reason)
-                if snap.hardware_fault:  # on the machine: the device's own cause (device, port, bytes)
-                    err = P.DmeError(err.code, f"{err.detail}; cause: {snap.hardware_fault}", err.severity)
-                raise err
+                raise executor_error(ev.reason, snap.hardware_fault)  # on the machine: the device's own cause
             return ev
         finally:
             self._running_cid = None
@@ -282,7 +355,10 @@ class DmeSession:
 
     def _cmd_AbortE(self, cmd):
         P.no_args(cmd)
-        self.m.put(C.Abort())  # the executor acts on it ahead of its queue
+        ab = self.m.put(C.Abort())  # the executor acts on it ahead of its queue
+        # Wait for it to act (its next tick): else a ClearAllErrors right after would find the executor
+        # not yet in FAULT, send no ClearFault, and the next motion would fail on the late fault.
+        self.m.wait(ab.id, 10.0)
         with self._lock:
             self.error_state = True
             self.last_error = P.DmeError(6, "aborted by AbortE")
@@ -294,7 +370,9 @@ class DmeSession:
                 q = self._q.get_nowait()
             except queue.Empty:
                 break
-            if q.name in ALLOWED_IN_ERROR:
+            if q is None:
+                keep.append(q)
+            elif q.name in ALLOWED_IN_ERROR:
                 keep.append(q)
             else:
                 self.send(P.error(q.tag, P.DmeError(6, "aborted by AbortE"), q.line))
@@ -687,12 +765,11 @@ class DmeSession:
                     d.last_p, d.last_t = p, snap.t
                     self.send(P.data(d.tag, P.xyz(dict(zip("XYZ", p)), order=d.keys)))
         # A fault while no command of ours runs: an unsolicited error.
+        # (Not the fault of the client's own AbortE: that is answered by AbortE's replies.)
         if snap.mode == "FAULT" and snap.fault and snap.fault != self._fault_seen and self._running_cid is None \
-                and self._current is None:
+                and self._current is None and "aborted by Abort" not in snap.fault:
             self._fault_seen = snap.fault
-            e = executor_error(snap.fault)
-            if snap.hardware_fault:
-                e = P.DmeError(e.code, f"{e.detail}; cause: {snap.hardware_fault}", e.severity)
+            e = executor_error(snap.fault, snap.hardware_fault)
             self.send(P.error(P.UNSOLICITED_TAG, e, "executor"))
             self._note_error(e, "executor")
 
@@ -777,13 +854,23 @@ class DmeServer:
 
     OUT_MAX = 10000  # reply lines waiting for a client before it counts as not reading
     WRITE_TIMEOUT = 10.0  # [s] a client must take a reply line within this
+    # [s] a new client waits this long for the previous session's teardown (the reader sees the
+    # close at once, the worker wakes at once, the writer flushes; a Stop is put, not awaited)
+    # before it is refused: CMM software reconnects right after EndSession or a broken connection.
+    HANDOVER_WAIT = 2.0
 
     def __init__(self, machine: SimMachine, host: str = "127.0.0.1", port: int = 1294, log=None):
         self.m = machine
         self.log = log or (lambda msg: None)
-        self._sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        # IPv4 or IPv6 as the host names it (127.0.0.1, ::1, a name): the first address it resolves to
+        try:
+            family, _, _, _, sockaddr = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM,
+                                                           flags=socket.AI_PASSIVE)[0]
+        except socket.gaierror as e:
+            raise OSError(f"host {host!r}: {e}") from None
+        self._sock = socket.socket(family, socket.SOCK_STREAM)
         self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        self._sock.bind((host, port))
+        self._sock.bind(sockaddr)
         self._sock.listen(4)
         self._sock.settimeout(0.2)
         self.address = self._sock.getsockname()
@@ -816,6 +903,8 @@ class DmeServer:
                 continue
             except OSError:
                 break
+            if self._active is not None and self._active.is_alive():
+                self._active.join(self.HANDOVER_WAIT)  # a session that is ending: let it end
             if self._active is not None and self._active.is_alive():
                 err = P.DmeError(508, "another client holds the session (one session at a time)")
                 try:

@@ -352,7 +352,7 @@ def run_acceptance(scenario: Scenario, mpe: A.MPE, out_dir=None, *, plant: str |
             if hardware and emulate:
                 from hw_interface.sim_backends import start_emulators
 
-                emu = start_emulators(sc, backed_by_sim=True)
+                emu = start_emulators(sc, backed_by_sim=True, homed=True)  # homed earlier this power cycle
                 sc = scenario_with(sc, sc.workpieces, dict(emu.urls))
                 truth = emu.truth
             try:

@@ -264,7 +264,7 @@ def hardware_station_benchmarks(duration: float = 5.0, scenario=None) -> dict:
     scenario = default_scenario() if scenario is None else scenario
     out = {"duration_s": duration, "tick_hz": 750.0}
     t0 = time.perf_counter()
-    with start_emulators(scenario, backed_by_sim=True) as emu:
+    with start_emulators(scenario, backed_by_sim=True, homed=True) as emu:  # homed earlier: the benchmark times the job
         out["emulators_start_s"] = time.perf_counter() - t0
         station = MakeHardwareStation(scenario, urls=emu.urls, truth=emu.truth)
         hw = station.hardware

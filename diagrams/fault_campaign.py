@@ -28,6 +28,9 @@ Each run is then checked (``RunOutcome``):
   5 s of the kill (nobody is left to stop them: a real machine's last Move ends by itself);
 * the points on disk equal the points the run logged (the points before the run plus the
   controller's points of this run; every row complete: ``diagrams.run_folder.point_rows``);
+  a killed client cannot say: its write-ahead journal (``points.journal``,
+  ``systems/point_logger.py``) does, exactly unless the kill fell between a row's begin and
+  end records (then N - 1 or N rows);
 * not DONE: the faults are cleared (a killed emulator restarted on the same simulated
   machine), and ``--resume`` (``run_hardware_job(..., resume=True)``) completes the job:
   DONE with points 1..n on disk, the first run's rows unchanged. A resume that faults in
@@ -162,6 +165,12 @@ def _act(emu, plan: FaultPlan, proc_box: dict) -> None:
         emu.kill(plan.target)
 
 
+def journal_bounds(path):
+    from systems.point_logger import journal_bounds as jb
+
+    return jb(path)
+
+
 def _client_run(sc_overrides, out: Path, urls: dict, plan: FaultPlan, emu, proc_box: dict):
     """``microcmm measure`` in a subprocess against the emulators; SIGKILL at plan.t."""
     cmd = [sys.executable, "-m", "diagrams.cli", "measure", "--hardware", "--quiet", "--out", str(out),
@@ -184,7 +193,7 @@ def _client_run(sc_overrides, out: Path, urls: dict, plan: FaultPlan, emu, proc_
     return proc.returncode, err
 
 
-def run_one(index: int, plan: FaultPlan, out: Path, *, n_points: int = 2, seed: int = 1) -> RunOutcome:
+def run_one(index: int, plan: FaultPlan, out: Path, *, n_points: int = 2, seed: int = 1, extra=()) -> RunOutcome:
     """One run of the campaign (module docstring): the faulty run, its checks, the resume."""
     from diagrams.hardware_job import run_hardware_job
     from hw_interface.sim_backends import start_emulators
@@ -192,20 +201,29 @@ def run_one(index: int, plan: FaultPlan, out: Path, *, n_points: int = 2, seed: 
     out = Path(out)
     res_o = RunOutcome(index, asdict(plan), "ERROR")
     t_start = time.monotonic()
-    sc = _short_scenario(n_points, seed)
+    sc = _short_scenario(n_points, seed, extra)
+    # Homed earlier in this power cycle: homing through the job's --home path moves each stage from the
+    # scenario's initial height to its home sensor and back (about 2 x 150 mm at 4 mm/s, over a minute
+    # per run), longer than the short job the campaign is about; tests/test_hw_preflight.py homes so.
     emu = start_emulators(sc, backed_by_sim=True, homed=True)
     try:
         proc_box: dict = {}
         if plan.kind == "client_killed":
-            rc, err = _client_run(_overrides(n_points, seed), out, dict(emu.urls), plan, emu, proc_box)
+            rc, err = _client_run(_overrides(n_points, seed, extra), out, dict(emu.urls), plan, emu, proc_box)
             rows, why = _rows(out)
             if proc_box.get("killed"):
                 res_o.outcome = "KILLED"
                 res_o.fault_text = "the client was killed (SIGKILL)"
                 res_o.motors_ok = _stages_at_rest(emu)
-                res_o.points_logged = -1  # nobody left to say: the rows must be complete and numbered
-                res_o.points_ok = rows is not None
-                res_o.error = why
+                # the client's write-ahead journal of points.csv says what the file must hold: exactly
+                # N rows after "end N"; N - 1 or N after "begin N" (killed between the two: unknown)
+                bounds = journal_bounds(out / "points.journal")
+                lo, hi = bounds if bounds is not None else (0, 0)
+                res_o.points_logged = lo if lo == hi else -1
+                res_o.points_ok = rows is not None and lo <= len(rows) <= hi
+                res_o.error = why or ("" if res_o.points_ok else
+                                      f"points on disk {len(rows) if rows is not None else '?'}, the journal says "
+                                      f"{lo}" + (f"..{hi}" if hi != lo else ""))
             else:  # the job ended before the kill: its own report tells
                 rep = json.loads((out / "report.json").read_text()) if (out / "report.json").exists() else {}
                 result = rep.get("result", "")
@@ -319,10 +337,11 @@ def write_campaign(out: Path, outcomes, meta: dict) -> None:
 
 
 def run_campaign(runs: int, out, *, seed: int = 1, n_points: int = 2, t_max: float | None = None,
-                 kinds=None, progress=None) -> list[RunOutcome]:
+                 kinds=None, progress=None, overrides=()) -> list[RunOutcome]:
     """``runs`` runs (module docstring) into ``out``/run_NNN; faults drawn with ``seed``. ``t_max``: the
     latest fault time [s] (default: the duration of a fault-free run, measured first as run 0);
-    ``kinds``: restrict the draw to these kinds (in turn, when given). Writes campaign.json/.txt
+    ``kinds``: restrict the draw to these kinds (in turn, when given); ``overrides``: more scenario
+    ``key=value`` overrides for every job (e.g. faster probing). Writes campaign.json/.txt
     after every run (a campaign cut short keeps what it has)."""
     if runs < 1:
         raise ValueError(f"runs must be >= 1, got {runs}")
@@ -334,14 +353,15 @@ def run_campaign(runs: int, out, *, seed: int = 1, n_points: int = 2, t_max: flo
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(seed)
-    meta = {"seed": seed, "n_points": n_points, "runs_planned": runs}
+    overrides = tuple(overrides)
+    meta = {"seed": seed, "n_points": n_points, "runs_planned": runs, "overrides": list(overrides)}
     if t_max is None:  # a fault-free run sets the time scale of the faults
         from diagrams.hardware_job import run_hardware_job
         from hw_interface.sim_backends import start_emulators
 
-        sc = _short_scenario(n_points, seed)
+        sc = _short_scenario(n_points, seed, overrides)
         t0 = time.monotonic()
-        with start_emulators(sc, backed_by_sim=True, homed=True) as emu:
+        with start_emulators(sc, backed_by_sim=True, homed=True) as emu:  # homed earlier (see run_one)
             base = run_hardware_job(sc, out / "baseline", urls=dict(emu.urls), truth=emu.truth)
         t_max = max(1.0, 0.9 * (time.monotonic() - t0))
         meta["baseline"] = {"mode": base.mode, "fault": base.fault, "wall_s": time.monotonic() - t0}
@@ -353,7 +373,7 @@ def run_campaign(runs: int, out, *, seed: int = 1, n_points: int = 2, t_max: flo
             kind = kinds[(i - 1) % len(kinds)]
             while plan.kind != kind:
                 plan = draw_fault(rng, t_max)
-        o = run_one(i, plan, out / f"run_{i:03d}", n_points=n_points, seed=seed)
+        o = run_one(i, plan, out / f"run_{i:03d}", n_points=n_points, seed=seed, extra=overrides)
         outcomes.append(o)
         write_campaign(out, outcomes, meta)
         if progress is not None:

@@ -103,9 +103,15 @@ def run_hardware_job(scenario, out_dir, *, urls: dict | None = None, resume: boo
     pos_rows = [r for r in pos_rows if r.get("point", "").isdigit() and int(r["point"]) <= k0]
     parts = J.build_job_diagram(scenario, out, plant="hardware", truth=truth, resume=bool(done_rows),
                                 first_point=k0 + 1)  # (no I/O: the logger opens its files when initialized)
+    if parts.logger is not None:  # the write-ahead journal of points.csv (systems/point_logger.py)
+        parts.logger.set_journal(out / "points.journal")
     manifest = J.job_manifest(scenario, parts)
+    manifest_warnings = []
     if done_rows:  # the same job and setup, or nothing is touched
-        RF.check_manifest(out, manifest)
+        manifest_warnings = RF.check_manifest(out, manifest)
+        for w in manifest_warnings:
+            if log is not None:
+                log(f"warning: {w}")
         if k0 > manifest["points_planned"]:
             raise ValueError(f"cannot resume: {points_path} holds {k0} points, the job plans "
                              f"{manifest['points_planned']}")
@@ -142,6 +148,8 @@ def run_hardware_job(scenario, out_dir, *, urls: dict | None = None, resume: boo
     unconfirmed = [k for k in "abc" if not (final.get(k, {}).get("answering") and final.get(k, {}).get("idle"))]
     stopped = not unconfirmed
     section["stages_unconfirmed"] = unconfirmed
+    if manifest_warnings:
+        section["manifest_warnings"] = manifest_warnings
     return J.finish_job(scenario, parts, ctx, pts, ok=ok, mode=mode, fault=fault,
                         motors_stopped=stopped, wall=wall, out=out, write_outputs=write_outputs,
                         sections={"hardware": section}, text_lines=_hardware_text(section),
@@ -171,6 +179,7 @@ class HardwareSession:
         self.t_fault = None
         self.interrupted = False
         self.final = {}
+        self.link = {}  # the Zaber link's counts at the end (report: hardware.zaber_link)
         self.ok = False
         self.wall = 0.0
         self.checks = {}  # the pre-flight's findings (report: hardware.preflight / hardware.homing)
@@ -314,6 +323,7 @@ class HardwareSession:
         if not ok:
             time.sleep(0.3)
             self.final = _hardware_state(hw, ctx)
+        self.link = _link_counts(hw)
         if self.cause is None:
             try:
                 self.cause = hw.first_fault(ctx)
@@ -343,6 +353,7 @@ class HardwareSession:
             "cause_detected_monotonic_s": cause.wall_time if cause is not None else None,
             "all_faults": [str(f) for f in _safe_faults(hw, ctx)],
             "stages_final": self.final,
+            "zaber_link": self.link,
             "realtime": {"target_rate": realtime_rate, "sim_time_s": ctx.get_time(), "wall_time_s": self.wall,
                          "achieved_rate": ctx.get_time() / self.wall if self.wall > 0 else math.nan,
                          **hw.lasers.timing.summary()},
@@ -433,6 +444,20 @@ def _hardware_state(hw, ctx) -> dict:
     return out
 
 
+def _link_counts(hw) -> dict:
+    """The Zaber link's error counts: per stage the requests sent again (retries) and the corrupt
+    frames whose device byte names it; for the chain every frame error (a frame whose device byte
+    is itself corrupt belongs to no stage) and the replies that matched no request."""
+    try:
+        snap = hw.motors.chain.latest()
+    except Exception:
+        return {}
+    return {"stages": {"abc"[i]: {"retries": int(s.retries), "frame_errors": int(s.frame_errors)}
+                       for i, s in enumerate(snap.stages)},
+            "retries": int(snap.retries), "frame_errors": int(snap.frame_errors),
+            "unmatched_replies": int(snap.unmatched_replies)}
+
+
 def _with_urls(scenario, urls):
     if not urls:
         return scenario
@@ -482,6 +507,14 @@ def _hardware_text(h: dict) -> list[str]:
             f"{k}: {'answering' if v['answering'] else 'NOT ANSWERING'}, {'idle' if v['idle'] else 'moving'}, "
             f"z {v['z_mm']:.4f} mm" if v["z_mm"] is not None else f"{k}: no position"
             for k, v in h["stages_final"].items()))
+    zl = h.get("zaber_link") or {}
+    if zl:
+        lines.append(f"Zaber link: {zl['retries']} request(s) sent again, {zl['frame_errors']} corrupt frame(s), "
+                     f"{zl['unmatched_replies']} unmatched repl(ies); per stage " + "; ".join(
+                         f"{k}: {v['retries']} retries, {v['frame_errors']} frame errors"
+                         for k, v in zl["stages"].items()))
+    for w in h.get("manifest_warnings", ()):
+        lines.append(f"warning: {w}")
     if h.get("stages_unconfirmed"):
         lines.append("motors stopped: NOT confirmed for stage(s) " + ", ".join(h["stages_unconfirmed"])
                      + " (no idle reply from them; check the machine before touching it)")

@@ -164,9 +164,10 @@ def MakeHardwareStation(scenario=None, urls: dict | None = None, config: Adapter
     """
     scenario = default_scenario() if scenario is None else scenario
     urls = hardware_urls(scenario, urls)
-    config = config if config is not None else AdapterConfig()
-    machine = load_machine(scenario.machine)
     dev = scenario.devices
+    config = config if config is not None else AdapterConfig(zaber_reply_timeout_s=float(dev.motors.reply_timeout),
+                                                             zaber_retries=int(dev.motors.retries))
+    machine = load_machine(scenario.machine)
     builder = DiagramBuilder()
     motors = builder.AddNamedSystem("motors", ZaberStagesAdapter(
         machine, urls["motors"], speed=dev.motors.speed, acceleration=dev.motors.acceleration, config=config))

@@ -442,12 +442,15 @@ def run_job(scenario: Scenario, out_dir=None, plant: str | None = None, meshcat:
 
 def job_manifest(scenario: Scenario, parts: JobParts) -> dict:
     """What a sphere job's points belong to (``diagrams/run_folder.py``): checked on resume."""
+    from diagrams import run_folder as RF
+
     g = parts.geometry
     return {"job": scenario.job.kind, "machine": scenario.machine, "as_built": as_built_report(scenario),
             "workpiece": scenario.job.workpiece,
             "sphere_centre_um": [round(float(v) * 1e6) for v in g.centre], "sphere_radius_um": round(g.radius * 1e6),
             "points_planned": len(g.targets),
-            "nominal_touches_um": [[round(float(v) * 1e6) for v in t.contact] for t in g.targets]}
+            "nominal_touches_um": [[round(float(v) * 1e6) for v in t.contact] for t in g.targets],
+            "scenario_hash": RF.scenario_hash(scenario), "versions": RF.software_versions()}
 
 
 def finish_job(scenario: Scenario, parts: JobParts, ctx, pts: JobPoints, *, ok: bool, mode: str, fault: str,

@@ -74,8 +74,11 @@ def make_report(scenario: Scenario, res: JobResult, parts: JobParts, points) -> 
 
 
 def write_reports(res: JobResult, out: Path, text_lines=(), json_default=float):
-    """report.json (``json_default``: what JSON cannot serialise) and report.txt (plus ``text_lines``)."""
-    (out / "report.json").write_text(json.dumps(res.report, indent=2, default=json_default))
+    """report.json (``json_default``: what JSON cannot serialise) and report.txt (plus ``text_lines``),
+    each written to a temporary file, fsync'ed and renamed (a power cut leaves the old or the new one)."""
+    from diagrams.run_folder import write_atomic
+
+    write_atomic(out / "report.json", json.dumps(res.report, indent=2, default=json_default))
     r = res.report
     lines = [f"micro-CMM sphere job: {r['result'].upper()}",
              f"machine {r['machine']} ({'ideal components' if r['ideal_components'] else 'component errors on'}), "
@@ -107,7 +110,7 @@ def write_reports(res: JobResult, out: Path, text_lines=(), json_default=float):
     tpp = f"{tm['time_per_point_s']:.2f} s" if tm["time_per_point_s"] is not None else "-"
     lines.append(f"time: simulated {tm['sim_time_s']:.2f} s, wall {tm['wall_time_s']:.2f} s, "
                  f"real-time factor {tm['real_time_factor']:.2f}, time per point {tpp}")
-    (out / "report.txt").write_text("\n".join([*lines, *text_lines]) + "\n")
+    write_atomic(out / "report.txt", "\n".join([*lines, *text_lines]) + "\n")
 
 
 def plot_job(res: JobResult, path: Path):

@@ -97,6 +97,9 @@ class MotorModel:
     # Thrust available falls from the peak (at rest) to the continuous thrust at
     # max speed (the datasheet's thrust-speed chart is not in the text: linear estimate).
     thrust_limit_enabled: bool = True
+    # The Zaber link (hardware only; hw_interface/zaber/driver.py: ZaberChainConfig).
+    reply_timeout: float = 0.2  # how long an immediate reply (query, setting) may take per attempt [s]
+    retries: int = 2  # resends of a query or idempotent command after corrupt or lost bytes
 
 
 @dataclass
@@ -445,6 +448,9 @@ def validate_scenario(scenario: Scenario) -> Scenario:
     _finite(f"{p}.per_move_bias", m.per_move_bias, 0, 1e-3, unit="m (its sign per stage is random)")
     _finite(f"{p}.per_move_reference_length", m.per_move_reference_length, 0, 0.5, lo_open=True, unit="m")
     _finite(f"{p}.moving_mass", m.moving_mass, 0, 100, lo_open=True, unit="kg")
+    _finite(f"{p}.reply_timeout", m.reply_timeout, 0, 60, lo_open=True, unit="s")
+    if isinstance(m.retries, bool) or not isinstance(m.retries, int) or not 0 <= m.retries <= 20:
+        _bad(f"{p}.retries", m.retries, "must be an integer in [0, 20]")
     if m.static_load:
         _vector(f"{p}.static_load", m.static_load, 3, unit="N")
     las = sc.devices.lasers

@@ -60,6 +60,7 @@ class AdapterConfig:
     zaber_spacing_s: float = 0.0125  # one Move per 12.5 ms on average (2 x the 6.25 ms wire time)
     zaber_burst: int = 3  # up to one Move per stage back to back
     zaber_reply_timeout_s: float = 0.2  # an unanswered poll is a dead device: <= poll + this
+    zaber_retries: int = 2  # resends after corrupt or lost bytes (ZaberChainConfig.retries)
     zaber_poll_period_s: float = 0.1
     settle_s: float = 0.15  # a status poll this long after a Move reflects it
     zaber_message_s: float = 6 * 10 / 9600  # one 6-byte message at 9600 baud 8N1 [s]

@@ -399,7 +399,7 @@ def split_faults(spec) -> dict[str, dict]:
 
 def start_emulators(scenario, *, backed_by_sim: bool = True, faults=None, transport: str = "pty",
                     zaber_baudrate: float | None = 9600, max_tip_speed: float = 0.0,
-                    homed: bool = True) -> EmulatorSet:
+                    homed: bool = False) -> EmulatorSet:
     """Start the Zaber chain, three optoNCDT sensors and the probe line for ``scenario``.
 
     ``backed_by_sim``: the emulators share one ``SimulatedMachine`` (see the module
@@ -408,12 +408,11 @@ def start_emulators(scenario, *, backed_by_sim: bool = True, faults=None, transp
     are configured with the scenario's speed and acceleration and the lasers with the
     machine's measuring range. The set's ``truth`` is the ``SimulatedMachine`` (None
     with ideal backends): pass it to a hardware station built in this process (its
-    ``sim.`` ports). ``homed``: True (default) starts the stages homed earlier in this
-    power cycle (reported = physical position: what the in-process ``--emulate`` shortcuts
-    of ``run``, ``serve`` and ``bench`` expect); False powers them up as real T-LSR300A do
-    (not homed, each reporting the maximum range while its carriage is at the scenario's
-    initial height; ``hw_interface.zaber.emulator``), as ``microcmm emulate`` and
-    ``microcmm measure --emulate`` do unless told otherwise.
+    ``sim.`` ports). ``homed``: False (default) powers the stages up as real T-LSR300A do (not homed, each
+    reporting the maximum range while its carriage is at the scenario's initial height;
+    ``hw_interface.zaber.emulator``): a job must home them first (``measure --home``); True
+    starts them homed earlier in this power cycle (reported = physical position). Callers
+    pass it explicitly.
     """
     from analysis import kinematics
     from analysis.machine import load_machine

@@ -13,6 +13,11 @@ Optional input ``true_tip`` (simulation only: ``sim.tip_position``): the true
 ball centre at the instant the point is logged, for the error columns. On the
 machine it is left unconnected and the ``true_*`` columns are empty.
 
+``set_journal(path)`` (the hardware job: ``points.journal``): a write-ahead journal of the
+points file, appended and fsync'ed around each row: ``begin N`` before point N's row is
+written, ``end N`` once it is on disk. After a kill the journal says what points.csv must
+hold: its last record ``end N``: exactly N rows; ``begin N``: N - 1 or N (``journal_bounds``).
+
 A second file (``positioning.csv``) logs each completed laser-corrected move
 (target, believed tip, true tip when known): the movement algorithm's accuracy.
 
@@ -112,6 +117,22 @@ class _Appender:
         self.rows += 1
 
 
+def journal_bounds(path) -> tuple[int, int] | None:
+    """(fewest, most) rows points.csv may hold by the journal at ``path`` (module docstring);
+    None without a journal."""
+    path = Path(path)
+    if not path.exists():
+        return None
+    last = None
+    for line in path.read_text().splitlines():
+        parts = line.split()
+        if len(parts) == 2 and parts[0] in ("begin", "end") and parts[1].isdigit():
+            last = (parts[0], int(parts[1]))
+    if last is None:
+        return None
+    return (last[1], last[1]) if last[0] == "end" else (last[1] - 1, last[1])
+
+
 class PointLogger(LeafSystem):
     def __init__(self, path, rate: float = 200.0, positioning_path=None, resume: bool = False, first_point: int = 1):
         super().__init__()
@@ -122,6 +143,7 @@ class PointLogger(LeafSystem):
         self.rows: list[list[str]] = []  # what was written (for the job's report)
         self.positioning_rows: list[list[str]] = []
         self.true_tips: list[np.ndarray] = []
+        self.journal: Path | None = None  # set_journal
         self._in_points = self.DeclareAbstractInputPort("points", Value(Records()))
         self._in_pos = self.DeclareAbstractInputPort("positionings", Value(Records()))
         self._in_true = self.DeclareVectorInputPort("true_tip", 3)
@@ -132,6 +154,16 @@ class PointLogger(LeafSystem):
     @property
     def path(self) -> Path:
         return self._points.path
+
+    def set_journal(self, path) -> None:
+        """Keep the write-ahead journal of the points file at ``path`` (module docstring). No I/O here."""
+        self.journal = Path(path)
+
+    def _note(self, word: str, n: int) -> None:
+        with self.journal.open("a") as f:
+            f.write(f"{word} {n}\n")
+            f.flush()
+            os.fsync(f.fileno())
 
     def _start(self, context):
         for f in (self._points, self._pos):
@@ -153,7 +185,12 @@ class PointLogger(LeafSystem):
             true = self._true(context)
             for p in pts[self._points.rows:]:
                 row = point_row(p, true, self.first_point)
+                n = int(row[0])  # the point's number in the file
+                if self.journal is not None:
+                    self._note("begin", n)
                 self._points.append(row)
+                if self.journal is not None:
+                    self._note("end", n)
                 self.rows.append(row)
                 self.true_tips.append(np.full(3, np.nan) if true is None else true.copy())
         if self._pos is not None and self._in_pos.HasValue(context):

@@ -1,7 +1,8 @@
 """The fault campaign (diagrams/fault_campaign.py, ``microcmm campaign faults``): its draw, its
-table, and a short campaign through the sim-backed emulators (one run per kind of ending: a
-device fault, an emulator killed, the client killed; 1-point jobs, about two and a half
-minutes of real time). The 100-run campaign is the command ``microcmm campaign faults``."""
+table, and a short campaign through the sim-backed emulators (four kinds, the ones no other test
+resumes: corrupt bytes, the probe stuck, an emulator killed, the client killed; 1-point jobs with
+faster probing, about 20 s of real time per run on an idle machine). The 100-run campaign is the
+command ``microcmm campaign faults``."""
 import json
 
 import numpy as np
@@ -43,11 +44,18 @@ def test_bad_campaign_arguments_are_refused_naming_them(tmp_path):
 
 
 def test_short_campaign_every_run_ends_defined_and_resumes(tmp_path):
-    kinds = ["stall", "emulator_killed", "client_killed"]
-    outs = FC.run_campaign(len(kinds), tmp_path, seed=3, n_points=1, t_max=6.0, kinds=kinds)
+    """Four of the nine kinds: those whose resume no other test checks (mute, stall, laser codes and the
+    spurious trigger: tests/test_hw_end_to_end.py injects them, a dead stage with its resume; lost and
+    corrupt bytes in a job that ends DONE: tests/test_zaber_link.py). 1-point jobs with faster probing
+    (tests/probing.py), faults within the first 4 s of each run."""
+    from probing import FAST_PROBING  # tests/probing.py
+
+    kinds = ["corrupt", "probe_stuck", "emulator_killed", "client_killed"]
+    outs = FC.run_campaign(len(kinds), tmp_path, seed=3, n_points=1, t_max=4.0, kinds=kinds, overrides=FAST_PROBING)
     doc = json.loads((tmp_path / "campaign.json").read_text())
     text = (tmp_path / "campaign.txt").read_text()
-    print("\n" + text)
+    print("\n" + text + "\n" + "\n".join(f"run {o.index} {o.fault['kind']}: {o.wall_s:.1f} s, {o.outcome}, "
+                                         f"{o.points_on_disk} on disk / {o.points_logged} logged" for o in outs))
     assert [o.fault["kind"] for o in outs] == kinds and len(doc["runs"]) == len(kinds)
     for o in outs:
         assert o.error == "", (o.index, o.error)
@@ -55,4 +63,23 @@ def test_short_campaign_every_run_ends_defined_and_resumes(tmp_path):
         assert o.motors_ok, (o.index, o.unconfirmed, o.fault_text)
         assert o.points_ok, (o.index, o.points_on_disk, o.points_logged)
         assert o.resume in ("not needed", "DONE"), (o.index, o.resume, o.resume_faults)
+    killed = [o for o in outs if o.outcome == "KILLED"]
+    # a killed client: its journal (systems/point_logger.py) gave the points it logged, unless the kill
+    # fell between a row's begin and end records (then points_logged is -1 and the bounds were checked)
+    for o in killed:
+        assert o.points_logged in (o.points_on_disk, -1), (o.points_on_disk, o.points_logged)
     assert "all" in text and "resumed" in text
+
+
+def test_the_points_journal_bounds_what_points_csv_must_hold(tmp_path):
+    """systems/point_logger.py: "end N" last: exactly N rows; "begin N" last: N - 1 or N; no journal: None."""
+    from systems.point_logger import journal_bounds
+
+    j = tmp_path / "points.journal"
+    assert journal_bounds(j) is None
+    j.write_text("begin 1\nend 1\nbegin 2\nend 2\n")
+    assert journal_bounds(j) == (2, 2)
+    j.write_text("begin 1\nend 1\nbegin 2\n")
+    assert journal_bounds(j) == (1, 2)
+    j.write_text("begin 1\nend 1\nbeg")  # a record cut by the kill: the last whole one counts
+    assert journal_bounds(j) == (1, 1)

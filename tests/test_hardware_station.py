@@ -104,7 +104,7 @@ def test_simulated_machine_uses_the_simulated_devices_math():
 def rig():
     """Emulators (ideal backends) + an opened hardware station + a real-time simulator."""
     sc = default_scenario()
-    emu = start_emulators(sc, backed_by_sim=False)
+    emu = start_emulators(sc, backed_by_sim=False, homed=True)
     station = MakeHardwareStation(sc, urls=emu.urls)
     station.hardware.open(5.0)
     sim = Simulator(station)
@@ -370,7 +370,7 @@ def test_reported_position_follows_a_slow_move_at_the_speed_sent_with_it():
     of the reported position must run at that speed, not at the one in force before (a 20 um move
     at 5 um/s takes 4 s: at 1 s the stage has done about 5 um, not all of it)."""
     sc = default_scenario()
-    with start_emulators(sc, backed_by_sim=True) as emu:
+    with start_emulators(sc, backed_by_sim=True, homed=True) as emu:
         st = MakeHardwareStation(sc, urls=emu.urls, truth=emu.truth)
         hw = st.hardware
         hw.open(5.0)

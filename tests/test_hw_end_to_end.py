@@ -62,7 +62,7 @@ def test_sphere_job_through_emulators_matches_simulation(tmp_path):
     sc = scenario(5, *FAST_PROBING)
     sim = run_job(sc, out_dir=tmp_path / "sim")
     assert sim.ok, sim.fault
-    with start_emulators(sc, backed_by_sim=True) as emu:
+    with start_emulators(sc, backed_by_sim=True, homed=True) as emu:
         hw = run_hardware_job(sc, tmp_path / "hw", urls=emu.urls, truth=emu.truth)
     assert hw.ok, hw.fault
     assert hw.n_points == sim.n_points == 5
@@ -98,7 +98,7 @@ def test_sphere_job_through_emulators_matches_simulation(tmp_path):
 def test_dead_stage_mid_job_then_resume(tmp_path):
     sc = scenario(2, *FAST_PROBING)  # the fault after point 1, the resume measures point 2
     out = tmp_path / "job"
-    with start_emulators(sc, backed_by_sim=True) as emu:
+    with start_emulators(sc, backed_by_sim=True, homed=True) as emu:
         injected = {}
 
         def progress(t, status):
@@ -154,7 +154,8 @@ FAULTS = [
 def test_injected_fault_ends_in_a_defined_state(tmp_path, spec, when, text, device):
     sc = scenario(1)
     out = tmp_path / "job"
-    with start_emulators(sc, backed_by_sim=True, faults=spec if when == "start" else None) as emu:
+    with start_emulators(sc, backed_by_sim=True, homed=True,
+                         faults=spec if when == "start" else None) as emu:
         injected = {}
 
         def progress(t, status):
@@ -180,7 +181,7 @@ def test_detection_time_of_dead_devices_in_the_job(tmp_path):
     """A device that stops answering mid-job is detected within 0.5 s (stage and laser)."""
     sc = scenario(1)
     for spec, device in (("zaber1:mute", "motors"), ("laser3:mute", "lasers")):
-        with start_emulators(sc, backed_by_sim=True) as emu:
+        with start_emulators(sc, backed_by_sim=True, homed=True) as emu:
             injected = {}
 
             def progress(t, status, injected=injected, emu=emu, spec=spec):

@@ -237,7 +237,7 @@ def test_program_through_sim_backed_emulators_matches_simulation(tmp_path):
     sc = load_scenario(None, ["plant=kinematic"])
     sim = run_program(prog, sc, tmp_path / "sim")
     assert sim.ok, sim.fault
-    with start_emulators(scenario_with_part(sc, prog), backed_by_sim=True) as emu:
+    with start_emulators(scenario_with_part(sc, prog), backed_by_sim=True, homed=True) as emu:
         hw = run_program(load_program(path), sc, tmp_path / "hw", hardware=True, urls=emu.urls, truth=emu.truth)
     assert hw.ok, hw.fault
     rows = list(csv.DictReader((tmp_path / "hw" / "points.csv").open()))

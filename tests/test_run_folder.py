@@ -53,3 +53,82 @@ def test_resume_refuses_a_truncated_row(measured, tmp_path):
     with pytest.raises(ValueError, match="row 2 is incomplete"):
         run_hardware_job(load_scenario(None, SHORT), out, urls=FAKE, resume=True)
     assert (out / "points.csv").read_text().splitlines()[:2] == lines[:2]  # nothing was touched
+
+
+@pytest.mark.parametrize("cut", ["late", "no_newline", "short"])
+def test_resume_refuses_a_row_cut_late(measured, tmp_path, cut):
+    """A last row cut after its last numeric column (the 9 point fields intact) but before the end
+    of the row: the row is refused (else the next append would join onto that line)."""
+    from diagrams.run_folder import point_rows
+
+    out = tmp_path / cut
+    out.mkdir()
+    text = (measured / "points.csv").read_text()
+    lines = text.splitlines()
+    header = lines[0].split(",")
+    last = lines[-1]
+    fields = last.split(",")
+    if cut == "late":  # every column, the last one cut short, no newline
+        body = last[:-1]
+    elif cut == "no_newline":  # a complete row without its newline
+        body = last
+    else:  # cut after column 25 of len(header): the point fields numeric, the rest missing
+        assert len(header) > 26
+        body = ",".join(fields[:26]) + "\n"
+    (out / "points.csv").write_text("\n".join(lines[:-1]) + "\n" + body)
+    with pytest.raises(ValueError, match=f"row {len(lines) - 1} is incomplete"):
+        point_rows(out / "points.csv")
+
+
+def test_reports_are_written_atomically(measured, tmp_path, monkeypatch):
+    """A cut between writing the reports and their rename (fsync fails) leaves the previous
+    report.json and report.txt whole (diagrams/job_report.py: write_reports)."""
+    import json
+    import shutil
+
+    from diagrams import run_folder
+    from diagrams.job_report import write_reports
+
+    out = tmp_path / "rep"
+    shutil.copytree(measured, out)
+    before = {n: (out / n).read_text() for n in ("report.json", "report.txt")}
+
+    class Res:  # the report of the run on disk, changed
+        report = {**json.loads(before["report.json"]), "note": "a newer report"}
+
+    def cut(fd):
+        raise OSError("power cut before the rename")
+
+    monkeypatch.setattr(run_folder.os, "fsync", cut)
+    with pytest.raises(OSError, match="power cut"):
+        write_reports(Res(), out)
+    monkeypatch.undo()
+    assert {n: (out / n).read_text() for n in before} == before
+    write_reports(Res(), out)
+    assert json.loads((out / "report.json").read_text())["note"] == "a newer report"
+
+
+def test_the_manifest_holds_the_scenario_hash_and_versions(measured, tmp_path):
+    """Resume refuses another scenario (any field but the device URLs: here the stage speed, which no
+    other manifest field shows) naming the scenario hash; a different software version only warns."""
+    import json
+    import shutil
+
+    from diagrams import run_folder as RF
+
+    man = json.loads((measured / "manifest.json").read_text())
+    assert man["scenario_hash"] == RF.scenario_hash(load_scenario(None, SHORT))
+    assert set(man["versions"]) == {"microcmm", "drake", "numpy"}
+    with pytest.raises(ValueError, match="scenario changed.*scenario_hash"):
+        run_hardware_job(load_scenario(None, SHORT + ["devices.motors.speed=0.002"]), measured, urls=FAKE,
+                         resume=True)
+    # the device URLs are not part of the hash
+    moved = load_scenario(None, SHORT)
+    moved.hardware = dict(FAKE)
+    assert RF.scenario_hash(moved) == man["scenario_hash"]
+    out = tmp_path / "old_numpy"
+    shutil.copytree(measured, out)
+    old = {**man, "versions": {**man["versions"], "numpy": "1.0.0"}}
+    (out / "manifest.json").write_text(json.dumps(old))
+    warnings = RF.check_manifest(out, man)
+    assert len(warnings) == 1 and "versions changed" in warnings[0] and "1.0.0" in warnings[0], warnings

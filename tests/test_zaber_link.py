@@ -212,3 +212,54 @@ def test_emulator_powers_up_at_the_maximum_range_as_the_manual_states():
             _chain(emu.url, poll_period_s=None) as chain:
         assert [chain.position(d) for d in (1, 2, 3)] == pytest.approx([0.011, 0.022, 0.033], abs=1e-6)
         assert all(s.homed for s in chain.latest().stages)
+
+
+# ------------------------------------------------------------------ 3. in the job: settings and report
+def test_reply_timeout_and_retries_reach_the_chain_from_the_scenario_and_the_cli():
+    """``devices.motors.reply_timeout`` / ``retries`` (CLI: ``--reply-timeout`` / ``--retries``) configure
+    the hardware station's Zaber chain; bad values are refused naming the key."""
+    from diagrams.cli import build_parser
+    from diagrams.cli.hw import link_args_into
+    from diagrams.scenario import load_scenario
+    from diagrams.hardware_station import MakeHardwareStation
+
+    sc = load_scenario(None, ["devices.motors.reply_timeout=0.75", "devices.motors.retries=5"])
+    st = MakeHardwareStation(sc, urls={k: "socket://127.0.0.1:9" for k in
+                                       ("motors", "laser_a", "laser_b", "laser_c", "probe")})
+    cfg = st.hardware.motors.chain.config
+    assert (cfg.reply_timeout_s, cfg.retries) == (0.75, 5)
+    args = build_parser().parse_args(["hw", "--reply-timeout", "1.5", "--retries", "4", "status"])
+    m = link_args_into(load_scenario(), args).devices.motors
+    assert (m.reply_timeout, m.retries) == (1.5, 4)
+    with pytest.raises(ValueError, match="devices.motors.retries"):
+        load_scenario(None, ["devices.motors.retries=-1"])
+    with pytest.raises(ValueError, match="devices.motors.reply_timeout"):
+        load_scenario(None, ["devices.motors.reply_timeout=0"])
+
+
+def test_a_job_with_lost_and_corrupt_bytes_reports_retries_and_frame_errors_per_stage(tmp_path):
+    """One point in real time through the sim-backed emulators with lost and corrupted Zaber bytes
+    (0.4 % of the bytes each): the report counts the retries and frame errors per stage. The job
+    usually ends DONE; a lost reply while the executor waits for the stages to stop can still end it
+    in FAULT (seen once in three runs: "waited more than 2.000 s for idle in mode STOPPING"): the
+    counts are reported either way."""
+    import json
+
+    from probing import FAST_PROBING  # tests/probing.py
+
+    from diagrams.hardware_job import run_hardware_job
+    from diagrams.scenario import load_scenario
+    from hw_interface.sim_backends import start_emulators
+
+    sc = load_scenario(None, ["plant=kinematic", "job.n_points=1", "devices.motors.retries=6", *FAST_PROBING])
+    with start_emulators(sc, backed_by_sim=True, homed=True, faults="zaber:drop=0.004,corrupt=0.004,seed=7") as emu:
+        res = run_hardware_job(sc, tmp_path / "job", urls=emu.urls, truth=emu.truth)
+    assert res.ok or res.mode == "FAULT", (res.mode, res.fault)
+    print(f"\njob: {res.mode} {res.fault}")
+    link = json.loads((tmp_path / "job" / "report.json").read_text())["hardware"]["zaber_link"]
+    per = link["stages"]
+    print(f"\nZaber link in a 1-point job with drop=corrupt=0.004: {link}")
+    assert set(per) == {"a", "b", "c"}
+    assert link["retries"] > 0 and sum(v["retries"] for v in per.values()) == link["retries"], link
+    assert link["frame_errors"] > 0 and 0 < sum(v["frame_errors"] for v in per.values()) <= link["frame_errors"], link
+    assert "Zaber link:" in (tmp_path / "job" / "report.txt").read_text()

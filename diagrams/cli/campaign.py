@@ -30,6 +30,8 @@ def register(sub) -> None:
     a.add_argument("--points", type=int_arg(1, 25), default=2, help="points per job (default 2)")
     a.add_argument("--kinds", nargs="+", default=None, metavar="KIND",
                    help="only these fault kinds, in turn (default: drawn from all)")
+    a.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="a scenario override for every job, e.g. --set job.approach_distance=1e-3 (repeatable)")
     a.add_argument("--quiet", action="store_true", help="no line per run")
     a.set_defaults(func=run_campaign_cmd)
 
@@ -48,7 +50,11 @@ def run_campaign_cmd(args) -> int:
                   f"{o.resume if len(o.resume) < 40 else o.resume[:37] + '...'}  "
                   f"{'ok' if o.passed else 'FAILED A CHECK'}  ({o.wall_s:.0f} s)", file=sys.stderr, flush=True)
 
+    if args.overrides:
+        from diagrams.scenario import load_scenario
+
+        load_scenario(None, list(args.overrides))  # a bad override is one line naming it, before any run
     outcomes = FC.run_campaign(args.runs, args.out, seed=args.seed, n_points=args.points, kinds=args.kinds,
-                               progress=progress)
+                               progress=progress, overrides=args.overrides)
     print((Path(args.out) / "campaign.txt").read_text(), end="")
     return 0 if all(o.passed for o in outcomes) else 1

@@ -7,11 +7,18 @@ device (``/dev/ttyUSB0``), a pseudo-terminal (``/dev/pts/N``),
 1 a device failed or the probe triggered during a motion (the reason is printed), 2 invalid
 input or a refused move.
 
-``move`` refuses unhomed stages, checks the target and the way to it as a job does, and
-needs ``--probe``: a trigger during the move sends Stop to every stage
-(``hw_interface.preflight.watched_motion``). ``home`` of all three stages with ``--lasers``
-homes in the order ``hw_interface.preflight`` finds safest and prints what it checked.
-Moves go to the stages directly, not through the command executor (systems/executor.py).
+``move --tip`` and ``move --z`` (and ``--to`` / ``--by`` of all three stages) are a GoTo of the
+command executor, ``move --park`` its Home (the park pose) (``systems/executor.py``) on the hardware station (``diagrams.live_machine.SimMachine``,
+as ``serve --hardware`` / ``panel --hardware`` run it): the job's pre-flight (homed stages, laser
+readings consistent with the stages) and the job's checks (a transit path that keeps the stylus
+min(approach, retract)/2 from every workpiece, reachable all along, a trigger stops every stage and
+fails the move); it needs ``--motors``, ``--lasers`` and ``--probe``. A move of one stage
+(``--stage a|b|c --to/--by``, the jog that has no tip target) goes to that stage directly, after the
+same margin and reachability checks along its straight motion, watched by the probe
+(``hw_interface.preflight.watched_motion``). Every move refuses to start while the probe is
+triggered. ``home`` (to the home sensors, not the executor's park pose) of all three stages with
+``--lasers`` homes in the order ``hw_interface.preflight`` finds safest and prints what it checked
+(the functions the job's ``measure --home`` uses).
 """
 from __future__ import annotations
 
@@ -33,6 +40,7 @@ def register(sub) -> None:
     add_device_args(p)
     add_scenario_args(p)
     p.add_argument("--timeout", type=timeout_arg(), default=5.0, metavar="S", help="open/handshake timeout per device [s]")
+    add_link_args(p)
     acts = p.add_subparsers(dest="action", metavar="ACTION")
     acts.required = True
     a = acts.add_parser("status", help="stage positions and states, laser readings, probe state, tip")
@@ -40,14 +48,18 @@ def register(sub) -> None:
     a = acts.add_parser("home", help="home stages (to z_min)")
     a.add_argument("--stage", choices=("a", "b", "c", "all"), default="all")
     a.set_defaults(hw_action=_hw_home)
-    a = acts.add_parser("move", help="move stages: --to / --by (one stage or all), --z (three heights) "
-                        "or --tip (the probe tip, by inverse kinematics); needs --probe (a trigger stops the move)")
+    a = acts.add_parser("move", help="move stages: --tip, --z, --park or --to / --by of all stages: a GoTo / Home "
+                        "of the command executor (the job's checks; needs --motors, --lasers, --probe); --to / --by "
+                        "of one stage: that stage directly, after the same margin and limits along its motion; "
+                        "a trigger stops the move, a triggered probe refuses it")
     a.add_argument("--stage", choices=("a", "b", "c", "all"), default="all")
     g = a.add_mutually_exclusive_group(required=True)
     g.add_argument("--to", type=float_arg(), metavar="MM", help="absolute pivot height z [mm]")
     g.add_argument("--by", type=float_arg(), metavar="MM", help="relative move [mm] (jog)")
     g.add_argument("--z", type=float_arg(), nargs=3, metavar=("ZA", "ZB", "ZC"), help="three pivot heights [mm]")
     g.add_argument("--tip", type=float_arg(), nargs=3, metavar=("X", "Y", "Z"), help="probe tip (ball centre) [mm]")
+    g.add_argument("--park", action="store_true",
+                   help="the executor's Home: the park pose (the machine's reference heights), by a safe transit")
     a.add_argument("--speed", type=float_arg(0.0, lo_open=True, unit="mm/s"), default=None, metavar="MM_S", help="set the stages' speed first [mm/s]")
     a.add_argument("--unwatched", action="store_true",
                    help="move without --probe (no stop on a trigger: only with the stylus removed)")
@@ -58,11 +70,31 @@ def register(sub) -> None:
     p.set_defaults(func=run_hw)
 
 
+def add_link_args(p) -> None:
+    """``--reply-timeout`` and ``--retries`` of the Zaber link (scenario ``devices.motors``)."""
+    p.add_argument("--reply-timeout", type=float_arg(0.0, 60.0, lo_open=True, unit="s"), default=None, metavar="S",
+                   help="Zaber reply timeout per attempt [s] (default: the scenario's devices.motors.reply_timeout, "
+                   "0.2 s; raise it for a networked or slow link)")
+    p.add_argument("--retries", type=int_arg(0, 20), default=None, metavar="N",
+                   help="Zaber resends of a query or idempotent command after corrupt or lost bytes (default: the "
+                   "scenario's devices.motors.retries, 2)")
+
+
+def link_args_into(scenario, args):
+    """The scenario with ``--reply-timeout`` / ``--retries`` (when given) in ``devices.motors``."""
+    if getattr(args, "reply_timeout", None) is not None:
+        scenario.devices.motors.reply_timeout = float(args.reply_timeout)
+    if getattr(args, "retries", None) is not None:
+        scenario.devices.motors.retries = int(args.retries)
+    return scenario
+
+
 class _Devices:
     """The drivers an action needs, opened with a timeout and closed at the end."""
 
-    def __init__(self, args, machine, need=()):
+    def __init__(self, args, machine, need=(), motors=None):
         self.args, self.machine = args, machine
+        self.motors = motors  # the scenario's devices.motors (Zaber reply timeout, retries)
         for name in need:
             if getattr(args, name) is None:
                 raise UserError(f"hw {args.action} needs --{name}")
@@ -76,7 +108,10 @@ class _Devices:
 
         a, m = self.args, self.machine
         if a.motors:
-            self.chain = ZaberChain(a.motors, (1, 2, 3), ZaberChainConfig(travel_m=m.stage.z_max - m.stage.z_min))
+            mm = self.motors
+            link = {} if mm is None else dict(reply_timeout_s=float(mm.reply_timeout), retries=int(mm.retries))
+            self.chain = ZaberChain(a.motors, (1, 2, 3), ZaberChainConfig(travel_m=m.stage.z_max - m.stage.z_min,
+                                                                          **link))
             self.chain.open(a.timeout)
         if a.lasers:
             conv = LaserConversion(measuring_range_m=float(m.laser.measuring_range))
@@ -103,7 +138,7 @@ def run_hw(args) -> int:
     from hw_interface.probe_line.driver import ProbeLineError
     from hw_interface.zaber.protocol import ZaberError
 
-    scenario = scenario_from_args(args)
+    scenario = link_args_into(scenario_from_args(args), args)
     machine = load_machine(scenario.machine)
     for k, v in (("motors", "motors"), ("probe", "probe")):
         if getattr(args, k) is None and scenario.hardware.get(v):
@@ -189,7 +224,7 @@ def _print_lasers(dev, machine, n: int, z=None):
 def _hw_status(args, machine, scenario=None) -> int:
     if not (args.motors or args.lasers or args.probe):
         raise UserError("hw status needs at least one of --motors, --lasers, --probe")
-    dev = _Devices(args, machine).open()
+    dev = _Devices(args, machine, motors=scenario.devices.motors).open()
     try:
         z = None
         if dev.chain is not None:
@@ -212,7 +247,7 @@ def _hw_home(args, machine, scenario=None) -> int:
     with --probe a trigger stops every stage."""
     from hw_interface import preflight as PF
 
-    dev = _Devices(args, machine, need=("motors",)).open()
+    dev = _Devices(args, machine, need=("motors",), motors=scenario.devices.motors).open()
     try:
         devs = _stages_arg(args.stage)
         if dev.probe is not None and dev.probe.latest().triggered:
@@ -243,59 +278,158 @@ def _hw_home(args, machine, scenario=None) -> int:
     return 0
 
 
+def _probe_free(args) -> None:
+    """Refuse (UserError) while the probe is triggered: the probe line is opened, read and closed."""
+    if args.probe is None:
+        return
+    from hw_interface.probe_line.driver import ProbeLine
+
+    line = ProbeLine(args.probe)
+    line.open(args.timeout)
+    try:
+        if line.latest().triggered:
+            raise UserError("the probe is triggered: free the stylus before moving (nothing moved)")
+    finally:
+        line.close()
+
+
 def _hw_move(args, machine, scenario=None) -> int:
-    """Move the stages, after the same checks a job makes: the target pose reachable (every
-    limit), the stylus clear of the scenario's workpieces along the stages' motion, the probe
-    not triggered. Nothing moves when a check fails."""
+    """Move the stages. A target pose (``--tip``, ``--z``, ``--to``/``--by`` of all stages): a GoTo of
+    the command executor, with the job's pre-flight and checks. One stage: directly, after the
+    executor's margin and reachability along the motion. Nothing moves when a check fails; every
+    move refuses to start while the probe is triggered."""
+    st = machine.stage
+    if args.probe is None and not args.unwatched:
+        raise UserError("hw move needs --probe: a trigger during the move stops it (or --unwatched, with the "
+                        "stylus removed)")
+    if args.speed is not None and not 0 < args.speed * 1e-3 <= st.max_speed:
+        raise UserError(f"--speed {args.speed} mm/s must be in (0, {st.max_speed * 1e3:g}] mm/s")
+    devs = _stages_arg(args.stage)
+    if args.tip is not None or args.z is not None or args.park or len(devs) == 3:
+        missing = [n for n in ("motors", "lasers", "probe") if getattr(args, n) is None]
+        if missing:
+            raise UserError(f"hw move to a tip or to three heights is a GoTo of the command executor (the job's "
+                            f"checks): it needs --{', --'.join(missing)}" +
+                            (" (--unwatched moves one stage only)" if args.unwatched else ""))
+        return _executor_move(args, machine, scenario)
+    return _stage_move(args, machine, scenario, devs)
+
+
+def _executor_move(args, machine, scenario) -> int:
+    """``hw move`` as a GoTo of the executor on the hardware station (``SimMachine(hardware=True)``)."""
+    from analysis import kinematics as K
+    from analysis import workpieces as W
+    from diagrams.cli.common import urls_from_args
+    from diagrams.live_machine import SimMachine
+    from systems import commands as C
+
+    _probe_free(args)
+    sm = SimMachine(scenario, hardware=True, urls=urls_from_args(args), open_timeout=args.timeout)
+    try:
+        try:
+            sm.start()
+        except RuntimeError as e:
+            cause = sm.session.cause if sm.session is not None else None
+            if cause is not None and cause.kind == "SetupRefused":
+                raise UserError(f"{cause.message}") from None
+            print(f"microcmm hw move: device error: {e}", file=sys.stderr)
+            return 1
+        z_now = np.array(sm.snapshot().z_reported, float)
+        if args.park:
+            tip = K.forward(machine, np.asarray(machine.reference_heights, float)[None]).tip[0]
+        elif args.tip is not None:
+            tip = np.asarray(args.tip, float) * 1e-3
+        else:
+            if args.z is not None:
+                target = np.asarray(args.z, float) * 1e-3
+            elif args.to is not None:
+                target = np.full(3, args.to * 1e-3)
+            else:
+                target = z_now + args.by * 1e-3
+            fk = K.forward(machine, target[None])
+            if not fk.converged[0]:
+                raise UserError(f"stage heights {np.round(target * 1e3, 4).tolist()} mm: no assembly of the "
+                                f"tetrahedron (nothing moved)")
+            tip = fk.tip[0]
+        here = K.forward(machine, z_now[None]).tip[0]
+        if args.speed is not None:
+            e = sm.wait(sm.put(C.SetMotionParams(values=(("transit_speed", args.speed * 1e-3),))).id, 10.0)
+            if e is None or e.status != C.DONE:
+                raise UserError(f"--speed {args.speed} mm/s refused: {e.reason if e else 'no answer'}")
+        speed = args.speed * 1e-3 if args.speed is not None else float(scenario.devices.motors.speed or
+                                                                        machine.stage.max_speed)
+        dist = float(np.linalg.norm(tip - here))
+        name = "Home (park pose)" if args.park else "GoTo"
+        print(f"{name} ({', '.join(f'{v * 1e3:.4f}' for v in tip)}) mm through the command executor, from "
+              f"({', '.join(f'{v * 1e3:.4f}' for v in here)}) mm ...", flush=True)
+        cmd = sm.put(C.Home() if args.park else C.GoTo(tip=tuple(float(v) for v in tip)))
+        limit = 30.0 + 4.0 * (dist + 0.2) / max(speed, 1e-4)  # a transit round the workpiece is longer
+        e = sm.wait(cmd.id, limit)
+        if e is None:
+            print(f"microcmm hw move: the {name} did not finish within {limit:.0f} s: Stop sent to every stage",
+                  file=sys.stderr)
+            return 1
+        if e.status != C.DONE:
+            if "refused before motion" in e.reason:
+                wp = W.nearest_workpiece(tuple(scenario.workpieces), tip) if scenario.workpieces else None
+                raise UserError(f"{e.reason}" + (f" (nearest workpiece to the target: {wp.name})" if wp else "")
+                                + "; nothing moved")
+            snap = sm.snapshot()
+            print(f"microcmm hw move: {e.reason}" + (f"; {snap.fault}" if snap.fault and snap.fault not in e.reason
+                                                     else "") + "; Stop sent to every stage", file=sys.stderr)
+            return 1
+        z = np.array(sm.snapshot().z_reported, float)
+        print("  " + ", ".join(f"{LEGS[i]}: z {z[i] * 1e3:.4f} mm" for i in range(3)))
+        _print_tip(machine, z)
+    finally:
+        sm.stop()
+    return 0
+
+
+def _stage_move(args, machine, scenario, devs) -> int:
+    """One stage straight to its target (the jog with no tip meaning): the executor's keep-out margin
+    (min(approach, retract)/2) and every limit checked along the motion, the probe watched."""
     from analysis import kinematics as K
     from analysis.transit import move_clearance
     from hw_interface import preflight as PF
 
     st = machine.stage
-    if args.probe is None and not args.unwatched:
-        raise UserError("hw move needs --probe: a trigger during the move stops it (or --unwatched, with the "
-                        "stylus removed)")
-    dev = _Devices(args, machine, need=("motors",)).open()
+    dev = _Devices(args, machine, need=("motors",), motors=scenario.devices.motors).open()
     try:
         unhomed = [LEGS[i] for i, s in enumerate(dev.chain.latest().stages) if not s.homed]
         if unhomed:
             raise UserError(f"stage(s) {', '.join(unhomed)} not homed: their positions mean nothing (a stage reports "
                             f"its maximum range at power-up); home first: microcmm hw ... home (nothing moved)")
+        if dev.probe is not None and dev.probe.latest().triggered:
+            raise UserError("the probe is triggered: free the stylus before moving (nothing moved)")
         z_now = dev.heights()
-        devs = _stages_arg(args.stage)
         target = z_now.copy()
-        if args.z is not None:
-            target = np.asarray(args.z, float) * 1e-3
-            devs = (1, 2, 3)
-        elif args.tip is not None:
-            ik = K.inverse(machine, (np.asarray(args.tip, float) * 1e-3)[None])
-            target = ik.z[0]
-            if not np.all(np.isfinite(target)):
-                raise UserError(f"tip {args.tip} mm is not reachable (inverse kinematics has no solution)")
-            devs = (1, 2, 3)
-        else:
-            for d in devs:
-                target[d - 1] = args.to * 1e-3 if args.to is not None else z_now[d - 1] + args.by * 1e-3
+        for d in devs:
+            target[d - 1] = args.to * 1e-3 if args.to is not None else z_now[d - 1] + args.by * 1e-3
         for d in devs:
             if not st.z_min - 1e-12 <= target[d - 1] <= st.z_max + 1e-12:
                 raise UserError(f"stage {LEGS[d - 1]}: z {target[d - 1] * 1e3:.4f} mm is outside the travel "
                                 f"[{st.z_min * 1e3:.1f}, {st.z_max * 1e3:.1f}] mm")
-        pose = K.forward(machine, target[None])
+        # every limit along the straight motion of the stage (the executor checks its transits so)
+        path = z_now[None] + np.linspace(0.0, 1.0, 49)[:, None] * (target - z_now)[None]
+        pose = K.forward(machine, path)
         reach = K.reachability(machine, pose)
-        if not (pose.converged[0] and reach.reachable[0]):
-            raise UserError(f"stage heights {np.round(target * 1e3, 4).tolist()} mm are not a safe pose: "
-                            f"{reach.reason[0] if pose.converged[0] else 'no assembly of the tetrahedron'}")
+        bad = np.where(~(pose.converged & reach.reachable))[0]
+        if len(bad):
+            k = int(bad[0])
+            raise UserError(f"stage heights {np.round(path[k] * 1e3, 4).tolist()} mm on the way are not a safe "
+                            f"pose: {reach.reason[k] if pose.converged[k] else 'no assembly of the tetrahedron'} "
+                            f"(nothing moved)")
         workpieces = tuple(scenario.workpieces) if scenario is not None else ()
-        gap = move_clearance(machine, z_now, target, workpieces)
+        job = scenario.job
+        margin = 0.5 * min(job.approach_distance, job.retract_distance)  # the executor's keep-out margin
+        gap = move_clearance(machine, z_now, target, workpieces, margin=margin)
         if gap < 0.0:
-            raise UserError(f"the move would drive the stylus {-gap * 1e3:.3f} mm into a workpiece of the scenario "
-                            f"({', '.join(w.name for w in workpieces)}); nothing moved (approach surfaces with a "
-                            f"measurement: microcmm run / measure)")
-        if dev.probe is not None and dev.probe.latest().triggered:
-            raise UserError("the probe is triggered: free the stylus before moving (nothing moved)")
+            raise UserError(f"the move would bring the stylus {-gap * 1e3:.3f} mm closer than its keep-out margin "
+                            f"({margin * 1e3:.3f} mm) to a workpiece of the scenario "
+                            f"({', '.join(w.name for w in workpieces)}): it would drive into a workpiece; nothing "
+                            f"moved (approach surfaces with a measurement: microcmm run / measure)")
         if args.speed is not None:
-            if not 0 < args.speed * 1e-3 <= st.max_speed:
-                raise UserError(f"--speed {args.speed} mm/s must be in (0, {st.max_speed * 1e3:g}] mm/s")
             dev.chain.set_speed(devs, args.speed * 1e-3)
         print("moving " + ", ".join(f"{LEGS[d - 1]} {z_now[d - 1] * 1e3:.4f} -> {target[d - 1] * 1e3:.4f} mm"
                                     for d in devs) + " ...", flush=True)
@@ -317,7 +451,7 @@ def _hw_move(args, machine, scenario=None) -> int:
 def _hw_read(args, machine, scenario=None) -> int:
     if not 1 <= args.samples <= 1500:
         raise UserError(f"--samples {args.samples} must be in 1..1500 (2 s at 750 Hz)")
-    dev = _Devices(args, machine, need=("lasers",)).open()
+    dev = _Devices(args, machine, need=("lasers",), motors=scenario.devices.motors).open()
     try:
         z = dev.heights() if dev.chain is not None else None
         if z is not None:

@@ -13,6 +13,7 @@ from __future__ import annotations
 import sys
 import time
 
+from diagrams.cli.hw import add_link_args, link_args_into
 from diagrams.cli.common import (TermAsInterrupt, UserError, add_device_args, add_scenario_args, timeout_arg,
                                  scenario_from_args, urls_from_args)
 
@@ -38,6 +39,7 @@ def register(sub) -> None:
                    help="with --emulate: start the emulated stages homed (as after a homing earlier in this power "
                    "cycle); default: as real stages power up, not homed")
     p.add_argument("--timeout", type=timeout_arg(), default=5.0, metavar="S", help="open/handshake timeout per device [s]")
+    add_link_args(p)
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.set_defaults(func=run_measure)
 
@@ -54,7 +56,7 @@ def run_measure(args) -> int:
     if not args.hardware:
         raise UserError("measure runs the job on the machine: give --hardware (for a simulation use "
                         "'microcmm simulate')")
-    scenario = scenario_from_args(args)
+    scenario = link_args_into(scenario_from_args(args), args)
     scenario.job.validate()
     urls = urls_from_args(args)
     emu = None

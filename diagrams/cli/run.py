@@ -96,7 +96,8 @@ def _run_on_hardware(args, program, scenario, out, urls, progress):
 
         if urls:
             raise UserError("--emulate starts its own emulators: do not give --motors/--lasers/--probe")
-        emu = start_emulators(scenario_with_part(scenario, program), backed_by_sim=True)
+        # run has no --home: the emulated machine was homed earlier in this power cycle
+        emu = start_emulators(scenario_with_part(scenario, program), backed_by_sim=True, homed=True)
         urls = dict(emu.urls)
     try:
         try:

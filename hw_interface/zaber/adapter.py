@@ -111,7 +111,7 @@ class ZaberStagesAdapter(DeviceAdapter):
             # Message ids pair every reply with its request exactly: a streamed Move supersedes
             # the previous one while that one's completion reply may already be on the wire.
             chain_config = ZaberChainConfig(reply_timeout_s=config.zaber_reply_timeout_s,
-                                            poll_period_s=config.zaber_poll_period_s,
+                                            retries=config.zaber_retries, poll_period_s=config.zaber_poll_period_s,
                                             travel_m=float(st.z_max - st.z_min), use_message_ids=True)
         self.chain = ZaberChain(url, (1, 2, 3), chain_config)  # no I/O until open()
         self.commands_sent = 0

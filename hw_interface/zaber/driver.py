@@ -198,6 +198,7 @@ class StageSnapshot:
     last_reply_time: float
     fault: ZaberError | None  # sticky until clear_faults()
     retries: int = 0  # requests to this device sent again after corrupt or lost bytes
+    frame_errors: int = 0  # corrupt frames whose device byte names this device (the chain counts all)
 
 
 @dataclass(frozen=True)
@@ -247,6 +248,7 @@ class _DeviceState:
     poll_outstanding: int = 0
     fence: "ZaberRequest | None" = None  # Echo after a motion failed without its reply
     retries: int = 0
+    frame_errors: int = 0  # corrupt frames whose device byte names this device
     original: dict = field(default_factory=dict)  # setting command -> value read at open
 
 
@@ -468,6 +470,7 @@ class ZaberChain(SerialDevice):
                     last_reply_time=st.last_reply.time if st.last_reply is not None else math.nan,
                     fault=st.fault,
                     retries=st.retries,
+                    frame_errors=st.frame_errors,
                 )
                 for st in (self._devices[d] for d in self.device_numbers)
             )
@@ -795,6 +798,8 @@ class ZaberChain(SerialDevice):
         err = ZaberFrameError(port=self.url, raw=fault.raw, reason=fault.reason, device=dev, t=fault.time)
         self._fault = err
         self._frame_error_count += 1
+        if dev is not None:
+            self._devices[dev].frame_errors += 1
         self._recent_frame_errors.append(err)
         for r in self._pending:
             r.frame_errors.append(err)

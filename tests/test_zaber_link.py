@@ -263,3 +263,20 @@ def test_a_job_with_lost_and_corrupt_bytes_reports_retries_and_frame_errors_per_
     assert link["retries"] > 0 and sum(v["retries"] for v in per.values()) == link["retries"], link
     assert link["frame_errors"] > 0 and 0 < sum(v["frame_errors"] for v in per.values()) <= link["frame_errors"], link
     assert "Zaber link:" in (tmp_path / "job" / "report.txt").read_text()
+
+
+def test_lost_stop_reply_is_recovered_by_sending_stop_again():
+    """A Stop's reply lost on the wire (it comes when the stage has stopped): the status poll then
+    answers idle while the Stop is still unanswered, so the reply was lost (the device answers in
+    order); Stop is idempotent, so it is sent again and answers with where the stage stopped.
+    Before, the Stop waited out its timeout and the run ended with the stage 'unconfirmed'."""
+    with ZaberEmulator(time_scale=20.0) as emu, _chain(emu.url, poll_period_s=0.02, retries=3) as chain:
+        chain.home()
+        emu.inject("zaber1:drop=0.01,seed=5")
+        for k in range(20):
+            chain.send_move_absolute(1, 0.050 if k % 2 == 0 else 0.0)
+            time.sleep(0.05)
+            final = chain.stop(1, timeout=3.0)[0]
+            assert final == pytest.approx(emu.positions_m()[0], abs=MICROSTEP)
+        emu.clear_faults()
+        assert chain.latest().stages[0].retries > 0

@@ -67,8 +67,9 @@ _RETRYABLE_IMMEDIATE = frozenset({
     ZaberCommand.RETURN_SETTING, ZaberCommand.RETURN_STATUS, ZaberCommand.ECHO_DATA,
     ZaberCommand.RETURN_CURRENT_POSITION, ZaberCommand.RETURN_SERIAL_NUMBER, ZaberCommand.RETURN_STORED_POSITION,
 })
-# Motions safe to send again once the device is idle without having replied.
-_RETRYABLE_MOTION = frozenset({ZaberCommand.MOVE_ABSOLUTE, ZaberCommand.HOME})
+# Motions safe to send again once the device is idle without having replied (a Stop to an idle
+# device answers at once with its position).
+_RETRYABLE_MOTION = frozenset({ZaberCommand.MOVE_ABSOLUTE, ZaberCommand.HOME, ZaberCommand.STOP})
 
 
 # --------------------------------------------------------------------------------------
@@ -913,9 +914,11 @@ class ZaberChain(SerialDevice):
             st.status, st.status_time = msg.data, msg.time
             if msg.data == ZaberStatus.IDLE and (st.fence is None or st.fence.done()):
                 # Idle, yet a motion sent before this query has not replied: its reply was lost
-                # (the device answers in order). Send an idempotent one again.
+                # (the device answers in order). Send an idempotent one again: an absolute move, a
+                # Home or the client's Stop (not the fence's own Stop, see _fail_motion).
                 for m in [m for m in self._pending if m.device == msg.device and m.command in MOTION_COMMANDS
-                          and m.sent_time < req.sent_time and m.command != ZaberCommand.STOP]:
+                          and m.sent_time < req.sent_time
+                          and not (m.command == ZaberCommand.STOP and m.internal)]:
                     if self._can_retry(m):
                         self._retry(m)
             if msg.data == ZaberStatus.STALLED:

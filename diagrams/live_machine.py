@@ -75,7 +75,7 @@ class SimMachine:
 
     def __init__(self, scenario, plant: str | None = None, realtime: bool = True, chunk: float = 0.05,
                  out_dir=None, *, hardware: bool = False, urls: dict | None = None, truth=None,
-                 open_timeout: float = 5.0):
+                 open_timeout: float = 5.0, home: bool = False):
         self.hardware = bool(hardware) or plant == "hardware"
         if self.hardware:
             import copy
@@ -100,6 +100,7 @@ class SimMachine:
         self.out_dir = out_dir
         self.truth = truth
         self.open_timeout = float(open_timeout)
+        self.home = bool(home)  # hardware: home unhomed stages in the pre-flight (as measure --home)
         self.session = None  # hardware: the HardwareSession (devices), once started
         self.parts = None  # diagrams.job.JobParts, once built (read only: the simulator thread owns it)
         self.queue = C.CommandQueue()
@@ -226,7 +227,7 @@ class SimMachine:
 
                 self.session = HardwareSession(parts, run, self.open_timeout)
                 try:  # the pre-flight (hw_interface/preflight.py): homed stages, probe, laser consistency
-                    self.session.open(preflight=dict(scenario=self.scenario, home=False, log=None, resume=False))
+                    self.session.open(preflight=dict(scenario=self.scenario, home=self.home, log=None, resume=False))
                 except HardwareNotStarted:
                     self.session.close(ok=False)
                     raise RuntimeError(f"the devices did not open: {self.session.cause}") from None

@@ -138,3 +138,28 @@ def test_a_stylus_left_on_the_part_backs_off_along_the_surface_normal():
     assert gap[0] == pytest.approx(2e-3, abs=2e-5)
     target, why = PF.backoff_target(m, np.zeros(3), tuple(sc.workpieces))  # 6 mm above the sphere
     assert target is None and "something else touches it" in why
+
+
+def test_live_machine_homes_unhomed_stages_only_when_asked():
+    """The machine behind the I++ DME server and the panel (``serve/panel --hardware --home``): on
+    stages that powered up unhomed it refuses to start without ``home`` and, with it, homes them in
+    the pre-flight before any command runs (stages 4-6 mm above home, so homing takes seconds)."""
+    from diagrams.live_machine import SimMachine
+
+    m = load_machine(default_scenario().machine)
+    z0 = [m.stage.z_min + 0.005, m.stage.z_min + 0.004, m.stage.z_min + 0.006]
+    sc = _short(f"initial_heights=[{z0[0]}, {z0[1]}, {z0[2]}]")
+    with start_emulators(sc, backed_by_sim=True, homed=False) as emu:
+        sm = SimMachine(sc, hardware=True, urls=emu.urls, truth=emu.truth)
+        with pytest.raises(RuntimeError, match="not homed"):
+            sm.start()
+        sm.stop()
+        assert _motion_commands(emu) == []
+        sm = SimMachine(sc, hardware=True, urls=emu.urls, truth=emu.truth, home=True)
+        try:
+            sm.start()
+            homed = [bool(s.mode & 128) for s in emu.zaber.stages]
+            homes = sorted(dev for dev, cmd in _motion_commands(emu) if cmd == int(ZaberCommand.HOME))
+        finally:
+            sm.stop()
+    assert all(homed) and homes == [1, 2, 3]

@@ -36,6 +36,10 @@ def register(sub) -> None:
     add_device_args(p)
     p.add_argument("--emulate", action="store_true",
                    help="with --hardware: start sim-backed emulators in this process and drive them")
+    p.add_argument("--home", action="store_true",
+                   help="with --hardware: home unhomed stages first, in the order that is safe from the most poses "
+                   "the lasers allow, watching the probe (as measure --home); with --emulate the emulators then "
+                   "power up unhomed, as real stages do")
     p.add_argument("--timeout", type=float, default=5.0, metavar="S", help="open/handshake timeout per device [s]")
     p.add_argument("--no-view", dest="view", action="store_false", help="no 3-D view (readouts and controls only)")
     p.add_argument("--quiet", action="store_true", help="no log lines")
@@ -49,8 +53,8 @@ def run(args) -> int:
     overrides = list(args.overrides) + (["components.ideal=true"] if args.ideal else [])
     scenario = load_scenario(args.scenario, overrides=overrides)
     urls = urls_from_args(args)
-    if (urls or args.emulate) and not args.hardware:
-        raise UserError("--motors/--lasers/--probe/--emulate need --hardware")
+    if (urls or args.emulate or args.home) and not args.hardware:
+        raise UserError("--motors/--lasers/--probe/--emulate/--home need --hardware")
     if args.hardware and not args.emulate and not (urls or scenario.hardware):
         raise UserError("--hardware needs the devices (--motors, --lasers, --probe or scenario.hardware) or --emulate")
     if args.emulate and urls:
@@ -71,7 +75,8 @@ def run(args) -> int:
 
     try:
         rp = start_panel(scenario, plant=args.plant, port=args.port, hardware=args.hardware, urls=urls,
-                         emulate=args.emulate, view=args.view, log=log, open_timeout=args.timeout)
+                         emulate=args.emulate, view=args.view, log=log, open_timeout=args.timeout,
+                         home=args.home)
     except OSError as e:
         raise UserError(f"cannot start the panel: {e}") from None
     try:

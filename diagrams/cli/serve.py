@@ -49,6 +49,10 @@ def register(sub) -> None:
     p.add_argument("--emulate", action="store_true",
                    help="with --hardware: start emulators backed by the simulation (the scenario's workpieces) in "
                    "this process and serve the hardware station through them")
+    p.add_argument("--home", action="store_true",
+                   help="with --hardware: home unhomed stages before serving, in the order that is safe from the "
+                   "most poses the lasers allow, watching the probe (as measure --home); with --emulate the "
+                   "emulators then power up unhomed, as real stages do")
     p.add_argument("--timeout", type=float, default=5.0, metavar="S", help="open/handshake timeout per device [s]")
     p.add_argument("--selftest", nargs="?", const="", default=None, metavar="DIR",
                    help="replay the NIST I++ DME test-suite sessions (tests/data/nist_ippdme/, or DIR) against an "
@@ -80,8 +84,8 @@ def run(args) -> int:
     if args.selftest is not None:
         return _selftest(args)
     urls = urls_from_args(args)
-    if (urls or args.emulate) and not args.hardware:
-        raise UserError("--motors/--lasers/--probe/--emulate need --hardware")
+    if (urls or args.emulate or args.home) and not args.hardware:
+        raise UserError("--motors/--lasers/--probe/--emulate/--home need --hardware")
     if args.hardware and args.emulate and urls:
         raise UserError("--emulate starts its own emulators: do not give --motors/--lasers/--probe")
     if args.hardware and not args.realtime:
@@ -114,17 +118,17 @@ def run(args) -> int:
     if args.hardware and args.emulate:
         from hw_interface.sim_backends import start_emulators
 
-        # Stages homed earlier in this power cycle (homed=True, explicit): SimMachine's pre-flight
-        # (hardware_job.HardwareSession.open(preflight=dict(home=False))) refuses unhomed stages, and the
-        # I++ Home() is the executor's park move, not the stages' reference homing. Unhomed emulators
-        # (the realistic power-up) need that pre-flight to home them first (as measure --home does).
-        emu = start_emulators(scenario, backed_by_sim=True, homed=True)
+        # Without --home: stages homed earlier in this power cycle (SimMachine's pre-flight refuses
+        # unhomed stages; the I++ Home() is the executor's park move, not the stages' reference homing).
+        # With --home: powered up unhomed, as real stages are, and homed by the pre-flight.
+        emu = start_emulators(scenario, backed_by_sim=True, homed=not args.home)
         urls = dict(emu.urls)
         log("emulators (backed by the simulation): " + ", ".join(f"{k} {v}" for k, v in urls.items()))
     try:
         if args.hardware:
             machine = SimMachine(scenario, realtime=True, out_dir=out, hardware=True, urls=urls,
-                                 truth=emu.truth if emu is not None else None, open_timeout=args.timeout)
+                                 truth=emu.truth if emu is not None else None, open_timeout=args.timeout,
+                                 home=args.home)
         else:
             machine = SimMachine(scenario, plant=args.plant, realtime=args.realtime, out_dir=out)
         try:

@@ -61,13 +61,14 @@ class RunningPanel:
 def start_panel(scenario, *, plant: str | None = None, host: str = "127.0.0.1", port: int = 0,
                 hardware: bool = False, urls: dict | None = None, emulate: bool = False, machine=None,
                 view: bool = True, client_timeout: float = 3.0, out_dir=None, log=None,
-                open_timeout: float = 5.0) -> RunningPanel:
+                open_timeout: float = 5.0, home: bool = False) -> RunningPanel:
     """Start the machine, the panel and its server; returns the ``RunningPanel`` (``url``).
 
     ``view``: draw the 3-D view (on the multibody twin ``scenario.meshcat`` is set so that
     Drake's MeshcatVisualizer shows the plant; elsewhere the panel draws the machine).
     ``hardware``: the hardware station on ``urls`` (or ``scenario.hardware``); ``emulate``:
-    sim-backed emulators started here hold the machine behind those devices.
+    sim-backed emulators started here hold the machine behind those devices. ``home``: the
+    pre-flight homes unhomed stages first (``measure --home``); emulators then power up unhomed.
     """
     import copy
 
@@ -87,13 +88,14 @@ def start_panel(scenario, *, plant: str | None = None, host: str = "127.0.0.1", 
 
             if urls:
                 raise ValueError("emulate starts its own emulators: give no device URLs")
-            emu = start_emulators(sc, backed_by_sim=True, homed=True)  # a machine homed earlier this power cycle
+            # without home: a machine homed earlier this power cycle; with it: powered up unhomed
+            emu = start_emulators(sc, backed_by_sim=True, homed=not home)
             urls = dict(emu.urls)
             hardware = True
         try:
             if hardware:
                 machine = SimMachine(sc, hardware=True, urls=urls, truth=emu.truth if emu is not None else None,
-                                     out_dir=out_dir, open_timeout=open_timeout)
+                                     out_dir=out_dir, open_timeout=open_timeout, home=home)
             else:
                 machine = SimMachine(sc, plant=plant, realtime=True, out_dir=out_dir)
             machine.start()

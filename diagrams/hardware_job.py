@@ -302,6 +302,13 @@ class HardwareSession:
             self._refuse(f"the probe stays triggered after backing off {dist * 1e3:.2f} mm from the workpiece: "
                          f"free the stylus")
 
+    def reset_faults(self) -> None:
+        """Clear the latched device faults (adapters and drivers) on the operator's Clear fault; a
+        device that still fails latches its fault again at its next update."""
+        self.hw.reset_faults(self.run.ctx)
+        self.cause = None
+        self.t_fault = None
+
     def check(self, t, status) -> bool:
         if self.cause is None:
             self.cause = self.hw.first_fault(self.run.ctx)

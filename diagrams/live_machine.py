@@ -143,6 +143,10 @@ class SimMachine:
         return self._thread is not None and self._thread.is_alive()
 
     def put(self, command: C.Command) -> C.Command:
+        if isinstance(command, C.ClearFault) and self.session is not None and self.alive:
+            # the devices' latched faults first (on the simulator thread), so the executor's ClearFault
+            # sees them gone; a device that still fails faults again
+            self.call_on_sim_thread(self._reset_device_faults)
         cmd = self.queue.put(command)
         with self._cond:
             self._in_flight.add(cmd.id)
@@ -199,6 +203,10 @@ class SimMachine:
         if "error" in box:
             raise box["error"]
         return box.get("value")
+
+    def _reset_device_faults(self):
+        self.session.reset_faults()
+        self._stopped_for_fault = False
 
     def _run_calls(self):
         with self._cond:
@@ -301,7 +309,7 @@ class SimMachine:
             snap = take_snapshot()
             self._ready.set()
             status_port = parts.controller.GetOutputPort("status")
-            stopped_for_fault = False
+            self._stopped_for_fault = False
             try:
                 while not self._stop.is_set():
                     if self._calls:
@@ -314,10 +322,10 @@ class SimMachine:
                     run.sim.AdvanceTo(run.ctx.get_time() + self.chunk)
                     if self.session is not None and self.session.check(run.ctx.get_time(),
                                                                        status_port.Eval(run.cctx)) \
-                            and not stopped_for_fault:
+                            and not self._stopped_for_fault:
                         # a device fault the controller did not turn into FAULT: stop the stages
                         self.session.hw.stop_all()
-                        stopped_for_fault = True
+                        self._stopped_for_fault = True
                     snap = take_snapshot()
             finally:
                 if self.session is not None:  # Stop to every stage (harmless when idle), devices closed

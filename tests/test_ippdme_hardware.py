@@ -103,8 +103,9 @@ def test_device_faults_over_ipp(monkeypatch):
     """Device faults on the hardware station (sim-backed emulators, real time) reach the client as I++
     errors with number, severity 3 and a readable text, the stages stopped: while a GoTo runs (a stalled
     stage, a laser without a target, a chain that stops answering: within its reply timeout, not the
-    server's 900 s motion timeout), and while idle (a laser without a target: an E0000 error). One fresh
-    server and machine per fault on the same emulators (a device fault stays latched for a session)."""
+    server's 900 s motion timeout), and while idle (a laser without a target: an E0000 error). Once the
+    device works again, ClearAllErrors clears its latched fault and the machine moves again in the same
+    session. One fresh server and machine per fault on the same emulators."""
     import time
 
     from diagrams.ippdme import protocol as P
@@ -170,6 +171,13 @@ def test_device_faults_over_ipp(monkeypatch):
                     r = c.transaction("00006 GoTo(X(0), Y(0), Z(20))")
                     assert [e[1] for e in (P.parse_error(x[8:]) for x in r if x[6] == "!")] == [514], r
                     assert stopped(m)
+                    # the device works again: ClearAllErrors, then the same session moves again
+                    emu.clear_faults()
+                    time.sleep(0.5)
+                    assert c.transaction("00007 ClearAllErrors()", 60)[-1] == "00007 %"
+                    r = c.transaction("00008 GoTo(X(0), Y(0), Z(20))", 120)
+                    assert r[-1] == "00008 %" and not any(x[6] == "!" for x in r), (spec, r)
+                    assert m.snapshot().hardware_fault == "" and m.snapshot().mode == "IDLE", spec
                 finally:
                     c.close()
             finally:

@@ -40,6 +40,7 @@ from hw_interface.zaber.protocol import (
     DeviceTimeout,
     FrameFault,
     MoveInterrupted,
+    RequestAbandoned,
     ReplyValidator,
     StageStalled,
     ZaberCommand,
@@ -479,10 +480,18 @@ class ZaberChain(SerialDevice):
                                  self._frame_error_count, self._unmatched, self._retry_count)
 
     def clear_faults(self) -> None:
+        """Forget the latched faults (the operator's Clear fault). Requests still waiting on a device
+        that had stopped answering are given up (``RequestAbandoned``, no new fault): it dropped them,
+        and their timeouts would fault the chain again once it answers again."""
         with self._lock:
             self._fault = None
             for st in self._devices.values():
                 st.fault = None
+            for r in [r for r in self._pending if not self._devices[r.device].alive]:
+                self._retired.append(r)
+                self._complete(r, error=RequestAbandoned(
+                    f"{r.describe()} to device {r.device} on {self.url} given up: the device had stopped "
+                    f"answering when its faults were cleared", port=self.url, device=r.device))
 
     def speed(self, device: int) -> float:
         """Last known target speed setting of `device` (m/s)."""

@@ -318,6 +318,10 @@ class MoveInterrupted(ZaberError):
     """A move request was superseded by another motion command (no reply will come)."""
 
 
+class RequestAbandoned(ZaberError):
+    """A request to a device that had stopped answering, given up when its faults were cleared."""
+
+
 # --------------------------------------------------------------------------------------
 # Units and device-mode bits
 # --------------------------------------------------------------------------------------

@@ -144,8 +144,14 @@ def _rows(out: Path):
         return None, str(e)
 
 
-def _stages_at_rest(emu, timeout: float = 5.0) -> bool:
-    t_end = time.monotonic() + timeout
+def _stages_at_rest(emu, scenario) -> bool:
+    """The stages come to rest after the client was killed. Nobody is left to send Stop, so each stage
+    finishes the absolute move it was sent last (streamed touch steps end within a tick): at most the
+    whole travel at the stages' top speed, plus 1 s. (A 5 s bound failed a kill during a long transit.)"""
+    from analysis.machine import load_machine
+
+    st = load_machine(scenario.machine).stage
+    t_end = time.monotonic() + (st.z_max - st.z_min) / st.max_speed + 1.0
     while time.monotonic() < t_end:
         if not any(emu.truth.stage_backend.is_moving(i) for i in range(3)):
             return True
@@ -214,7 +220,7 @@ def run_one(index: int, plan: FaultPlan, out: Path, *, n_points: int = 2, seed: 
             if proc_box.get("killed"):
                 res_o.outcome = "KILLED"
                 res_o.fault_text = "the client was killed (SIGKILL)"
-                res_o.motors_ok = _stages_at_rest(emu)
+                res_o.motors_ok = _stages_at_rest(emu, sc)
                 # the client's write-ahead journal of points.csv says what the file must hold: exactly
                 # N rows after "end N"; N - 1 or N after "begin N" (killed between the two: unknown)
                 bounds = journal_bounds(out / "points.journal")

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from diagrams.ippdme import protocol as P
-from diagrams.ippdme.replay import NIST_ALL, NIST_DIFFERENT, NIST_SAME_STRUCTURE, Client, first_tag, open_session, prg_lines, replay_nist, structure
+from diagrams.ippdme.replay import NIST_ALL, NIST_DIFFERENT, NIST_SAME_STRUCTURE, Client, first_tag, open_session, prg_lines, replay_nist, structure, data_items
 
 # The NIST suite's client programs and expected replies (tests/data/nist_ippdme/README.md).
 NIST_DIR = Path(__file__).resolve().parent / "data" / "nist_ippdme"
@@ -584,3 +584,19 @@ def test_cli_serve_smoke(argv, host, pace, warns):
         if p.poll() is None:
             p.kill()
             p.wait(10)
+
+
+def test_replay_structure_compares_the_data_items_present():
+    """The replay's structure carries each # reply's item names (spec 1.4.3 6.3: the data of a reply is
+    a list of items Name(values)), not their values: a reply missing Z, or giving IJK where none was
+    asked, differs; other numbers do not; a list of strings of any length counts once."""
+    assert data_items('X(1.0), Y(2.0), Z(3.0)') == "X,Y,Z"
+    assert data_items('Tool.PtMeasPar.Speed(1.5)') == "Tool.PtMeasPar.Speed"
+    assert data_items('"Probe1"') == "" and data_items('ErrStatus(0)') == "ErrStatus"
+    assert data_items('X(1), IJK(0, 0, 1), ER("a, b(c)")') == "X,IJK,ER"
+    a = structure(["00010 &", "00010 # X(1), Y(2), Z(3)", "00010 %"])
+    assert a == structure(["00010 &", "00010 # X(-4.5), Y(0), Z(9)", "00010 %"])
+    assert a != structure(["00010 &", "00010 # X(1), Y(2)", "00010 %"])
+    assert a != structure(["00010 &", "00010 # X(1), Y(2), Z(3), IJK(0, 0, 1)", "00010 %"])
+    assert structure(["00011 &", '00011 # "Probe1"', '00011 # "NoTool"', "00011 %"]) == \
+        structure(["00011 &", '00011 # "BaseTool"', "00011 %"]) == {"00011": ["&", "#", "%"]}

@@ -5,8 +5,9 @@ lines and, for some, a ``.res`` file of the server's expected replies; the
 copies the project uses are in ``tests/data/nist_ippdme/`` (README there).
 ``replay_nist(address)`` sends each ``.prg`` session to a running server and
 compares the replies' *structure* with the ``.res`` transcript: per tag, the
-order of ``&``, ``#``, ``!`` and ``%`` (runs of ``#`` counted as one: the data
-items depend on the machine). ``selftest()`` (``microcmm serve --selftest``)
+order of ``&``, ``#``, ``!`` and ``%``, and the names of each ``#`` reply's data
+items (``X,Y,Z``, ``ErrStatus``; not their values, which depend on the machine;
+a run of equal ``#`` entries counted once, as a list's length does). ``selftest()`` (``microcmm serve --selftest``)
 starts an in-process server on the twin (kinematic plant, ideal components, as
 fast as possible, a free loopback port), replays every session, prints a table
 and returns the exit code (0 when each session matches or differs exactly as
@@ -19,6 +20,7 @@ client's session is still ending.
 """
 from __future__ import annotations
 
+import re
 import socket
 import threading
 import time
@@ -29,7 +31,7 @@ from pathlib import Path
 NIST_DIR = Path(__file__).resolve().parents[2] / "tests" / "data" / "nist_ippdme"
 
 # NIST programs whose replies do not depend on the NIST simulator's machine and world:
-# the same tags with the same & / # / ! / % sequence (runs of # collapsed).
+# the same tags with the same & / # / ! / % sequence and the same data items in each #.
 NIST_SAME_STRUCTURE = ("DisableUser", "EnableUser", "EndSession", "EnumTools", "GetChangeToolAction", "GetDMEVersion",
                        "GetErrStatusE", "GetErrorInfo", "GetMachineClass", "GetXtdErrStatus", "GoTo_Test", "Home",
                        "Home_Test", "IsHomed", "IsUserEnabled", "StartSession", "StopDaemon")
@@ -88,15 +90,42 @@ def prg_lines(text: str) -> list[str]:
     return [ln.strip() for ln in text.splitlines() if ln.strip() and ln.strip() not in ("\\\\", ":")]
 
 
+_ITEM = re.compile(r"([A-Za-z][\w.]*)\s*\(")
+
+
+def data_items(data: str) -> str:
+    """The names of the top-level data items of a ``#`` reply's data, e.g. ``X,Y,Z`` for
+    ``X(1.0), Y(2.0), Z(3.0)``; "" for a bare string or number."""
+    names, depth, quoted, start = [], 0, False, 0
+    for i, ch in enumerate(data):
+        if ch == '"':
+            quoted = not quoted
+        elif quoted:
+            continue
+        elif ch == "(":
+            if depth == 0:
+                m = _ITEM.search(data, start, i + 1)
+                if m is not None and m.end() == i + 1:
+                    names.append(m.group(1))
+            depth += 1
+        elif ch == ")":
+            depth -= 1
+        elif ch == "," and depth == 0:
+            start = i + 1
+    return ",".join(names)
+
+
 def structure(lines) -> dict:
-    """Per tag, the sequence of reply kinds (& # ! %), a run of # counted once."""
+    """Per tag, the sequence of reply kinds (& # ! %), each ``#`` with the names of its data items
+    (``#X,Y,Z``); a run of equal ``#`` entries counted once (a list's length depends on the machine)."""
     out: dict[str, list[str]] = {}
     for ln in lines:
         if len(ln) < 7:
             continue
         seq = out.setdefault(ln[:5], [])
-        if not (ln[6] == "#" and seq and seq[-1] == "#"):
-            seq.append(ln[6])
+        kind = ln[6] + (data_items(ln[8:]) if ln[6] == "#" else "")
+        if not (kind[0] == "#" and seq and seq[-1] == kind):
+            seq.append(kind)
     return out
 
 

@@ -301,14 +301,19 @@ def test_client_that_never_reads_is_closed_and_the_machine_stopped(twin):
     c2.close()
 
 
+def _above_pole(m, height: float) -> np.ndarray:
+    """The point ``height`` [m] above the reference sphere's pole, in I++ machine coordinates [mm]."""
+    wp = m.scenario.workpieces[0]
+    centre = np.asarray(m.machine.envelope_centre, float)
+    return (np.asarray(wp.position, float) + (wp.radius + height) * np.array([0, 0, 1.0]) - centre) * 1e3
+
+
 def test_ptmeas_without_surface_gives_1006_and_retracts(twin):
     srv, m = twin
     c = _session(srv)
     try:
         # 20 mm above the sphere's pole, approaching downward: nothing within Approach + Search (3 mm)
-        wp = m.scenario.workpieces[0]
-        centre = np.asarray(m.machine.envelope_centre, float)
-        p = (np.asarray(wp.position, float) + (wp.radius + 0.02) * np.array([0, 0, 1.0]) - centre) * 1e3
+        p = _above_pole(m, 0.02)
         r = c.transaction(f"00003 PtMeas(X({p[0]:.6f}), Y({p[1]:.6f}), Z({p[2]:.6f}), IJK(0, 0, 1))", 120.0)
         errs = _errors(r)
         assert [e[:2] for e in errs] == [(2, 1006)] and "retracted" in errs[0][3], r
@@ -392,9 +397,7 @@ def test_pending_commands_after_a_severe_error_are_aborted(twin):
     srv, m = twin
     c = _session(srv)
     try:
-        wp = m.scenario.workpieces[0]
-        centre = np.asarray(m.machine.envelope_centre, float)
-        p = (np.asarray(wp.position, float) + (wp.radius + 0.02) * np.array([0, 0, 1.0]) - centre) * 1e3
+        p = _above_pole(m, 0.02)
         n0 = len(c.lines)
         c.send(f"00003 PtMeas(X({p[0]:.6f}), Y({p[1]:.6f}), Z({p[2]:.6f}), IJK(0, 0, 1))")  # no surface: 1006
         for line in ("00004 Get(X(), Y(), Z())", "00005 GoTo(Z(30))", "00006 ClearAllErrors()",

@@ -52,6 +52,16 @@ needs_browser = pytest.mark.skipif(bool(_browser_skip_reason()), reason=_browser
 LAST_RP = []  # the panel under test, for the timeout messages
 
 
+def open_page(d, url):
+    """Load the panel page in the WebDriver ``d`` and wait for its first readouts; returns ``el(id)``."""
+    from selenium.webdriver.common.by import By
+
+    d.get(url)
+    el = lambda i: d.find_element(By.ID, i)  # noqa: E731
+    wait_until(lambda: el("mode").text not in ("", "-"), 20, "the first readouts")
+    return el
+
+
 def wait_until(fn, timeout: float, what: str, poll: float = 0.05):
     """fn() until truthy (returns it); a failure names ``what``, the last value and the panel's state."""
     end = time.monotonic() + timeout
@@ -488,9 +498,7 @@ def test_browser_keys_fault_meshcat_stop_and_closed_browser(kin_panel, tmp_path)
     watch = IdleWatch(m)
     d = make_driver()
     try:
-        d.get(rp.url)
-        el = lambda i: d.find_element(By.ID, i)  # noqa: E731
-        wait_until(lambda: el("mode").text not in ("", "-"), 20, "the first readouts")
+        el = open_page(d, rp.url)
         wait_until(lambda: idle(rp), 30, "the panel idle")
         wait_until(lambda: rp.panel.pages_connected >= 1, 10, "the page's alive stream")
         Select(el("jog-step")).select_by_visible_text("0.1")
@@ -600,9 +608,7 @@ def test_browser_home_jog_probe_pole_program_stop(twin_panel, tmp_path):
     watch = IdleWatch(m)
     d = make_driver()
     try:
-        d.get(rp.url)
-        el = lambda i: d.find_element(By.ID, i)  # noqa: E731
-        wait_until(lambda: el("mode").text not in ("", "-"), 20, "the first readouts")
+        el = open_page(d, rp.url)
         wait_until(lambda: el("meshcat").get_attribute("src").startswith("http"), 20, "the Meshcat frame")
         wait_until(lambda: idle(rp), 30, "the twin idle")
 

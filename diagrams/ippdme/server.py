@@ -241,24 +241,25 @@ class DmeSession:
             return
         self.send(P.done(cmd.tag))
         if err.needs_clear and not cmd.event:
-            self._flush_pending(err)
+            self._flush_pending(f"pending after error {err.code:04d}")
 
     # Pending commands a severe error does not abort: those the spec lets the client send next (6.2.5).
     KEEP_AFTER_ERROR = {"ClearAllErrors", "GetXtdErrStatus", "GetErrStatusE"}
 
-    def _flush_pending(self, err: P.DmeError):
-        """Spec 6.2.5: after an error of severity >= 2 the server aborts all pending transactions:
-        each queued command gets 0006 and its %, after the failed command's %."""
+    def _flush_pending(self, why: str, keep_names=KEEP_AFTER_ERROR):
+        """Abort the queued commands (spec 6.2.5: after an error of severity >= 2, and after AbortE):
+        each gets 0006 with ``why`` and its %; those named in ``keep_names`` (and the close marker)
+        stay queued in order."""
         keep = []
         while True:
             try:
                 q = self._q.get_nowait()
             except queue.Empty:
                 break
-            if q is None or q.name in self.KEEP_AFTER_ERROR:
+            if q is None or q.name in keep_names:
                 keep.append(q)
             else:
-                self.send(P.error(q.tag, P.DmeError(6, f"pending after error {err.code:04d}"), q.line))
+                self.send(P.error(q.tag, P.DmeError(6, why), q.line))
                 self.send(P.done(q.tag))
         for q in keep:
             self._q.put(q)
@@ -363,22 +364,7 @@ class DmeSession:
             self.error_state = True
             self.last_error = P.DmeError(6, "aborted by AbortE")
             self.last_cause = cmd.line
-        # Queued commands are aborted (ClearAllErrors and the harmless ones stay).
-        keep = []
-        while True:
-            try:
-                q = self._q.get_nowait()
-            except queue.Empty:
-                break
-            if q is None:
-                keep.append(q)
-            elif q.name in ALLOWED_IN_ERROR:
-                keep.append(q)
-            else:
-                self.send(P.error(q.tag, P.DmeError(6, "aborted by AbortE"), q.line))
-                self.send(P.done(q.tag))
-        for q in keep:
-            self._q.put(q)
+        self._flush_pending("aborted by AbortE", ALLOWED_IN_ERROR)  # ClearAllErrors and the harmless stay
         end = time.monotonic() + 10.0
         # The running command's error and its % go out before AbortE's % (the NIST order): wait for the
         # worker to finish it, not only for its executor command (that ends before its reply is sent).

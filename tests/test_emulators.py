@@ -229,6 +229,25 @@ def test_zaber_partial_message_dropped_after_10_ms():
             ser.close()
 
 
+def test_zaber_emulator_descheduled_does_not_drop_a_message_whose_bytes_waited_in_the_port():
+    """Under load the emulator's thread can be held between two reads while the rest of a message
+    already sits in the port: that is no 10 ms gap on the line, and the message must not be dropped
+    (before, the gap was measured between reads and the status query below went unanswered: the
+    lost-reply 'stage stalled' faults of the real-time tests on a loaded machine). Here the thread is
+    held for 60 ms on the emulator's lock with 1.5 messages read and the last 3 bytes waiting."""
+    with ZaberEmulator(time_scale=200.0) as emu:
+        ser = serial.serial_for_url(emu.url, timeout=0.5)
+        try:
+            with emu._lock:  # the loop reads, then waits here to process what it read
+                ser.write(bytes([1, 60, 0, 0, 0, 0]) + bytes([2, 54, 0]))
+                time.sleep(0.06)
+                ser.write(bytes([0, 0, 0]))
+            replies = ser.read(12)
+            assert replies[:2] == bytes([1, 60]) and replies[6:8] == bytes([2, 54]), replies.hex(" ")
+        finally:
+            ser.close()
+
+
 def test_zaber_stall_fault_ends_move_early():
     with ZaberEmulator(time_scale=200.0, faults="zaber2:stall_after_mm=2", homed=True) as emu:
         port = BinarySerial(emu.url, timeout=3.0)

@@ -544,9 +544,12 @@ def test_browser_keys_fault_meshcat_stop_and_closed_browser(kin_panel, tmp_path)
         click_meshcat_button(d, "Stop (Esc)")
         assert_stopped_in_time(rp, watch, "the Meshcat Stop button", t_click)
         wait_until(lambda: idle(rp), 10, "idle after the Meshcat Stop")
-        msgs = [x["text"] for x in rp.panel.state()["messages"]]
-        assert any("STOP (the Meshcat Stop button)" in x for x in msgs) and any("jog y+10 mm: failed" in x
-                                                                             for x in msgs), msgs
+
+        def msgs():
+            return [x["text"] for x in rp.panel.state()["messages"]]
+        # the jog's end is logged by the panel's waiter for that command, which may come after the idle
+        wait_until(lambda: any("jog y+10 mm: failed" in x for x in msgs()), 10, "the stopped jog's failure logged")
+        assert any("STOP (the Meshcat Stop button)" in x for x in msgs()), msgs()
         assert rp.scene.error == ""
 
         # The browser quit mid-jog (no pagehide beacon: the process ends): the stages stop.

@@ -290,14 +290,17 @@ class ZaberEmulator(ChannelFaults, Worker):
             with self._lock:
                 if data:
                     self._receive(data, now)
+                elif self._rx and now - self._rx_time > self._inter_byte:
+                    # The device drops a partial message after ~10 ms of idle line. Judged on a read that
+                    # found the line idle: the time between two reads is ours (a loaded machine
+                    # deschedules this thread), and bytes that waited in the port were not a gap.
+                    self._rx.clear()
                 self._step(now)
                 self._outbox.flush(time.monotonic())
 
     def _receive(self, data: bytes, now: float) -> None:
         if now < self._renumber_until:
             return  # renumbering: input is ignored (the manual says send nothing)
-        if self._rx and now - self._rx_time > self._inter_byte:
-            self._rx.clear()  # the device drops a partial message after ~10 ms
         self._rx += data
         self._rx_time = now
         while len(self._rx) >= MESSAGE_LENGTH:

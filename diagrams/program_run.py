@@ -382,7 +382,8 @@ def _manifest(program: Program, scenario: Scenario, plans, sequence) -> dict:
     touches = [[round(float(v) * 1e6) for v in plans[i].contacts[k]] for i, k in sequence]  # um
     return {"program": program.name,
             "program_sha256": hashlib.sha256(yaml_dump_typed(program).encode()).hexdigest(),
-            "machine": scenario.machine, "touches": len(sequence), "nominal_touches_um": touches}
+            "machine": scenario.machine, "touches": len(sequence), "nominal_touches_um": touches,
+            "scenario_hash": RF.scenario_hash(scenario), "versions": RF.software_versions()}
 
 
 def _prior_points(out: Path, manifest: dict, sequence, resume: bool) -> dict:

@@ -275,6 +275,9 @@ def test_points_are_never_overwritten_and_resume_checks_the_setup(tmp_path):
     other = load_program("gauge_block")
     with pytest.raises(ValueError, match="changed since the points were measured"):
         run_program(other, sc, part, resume=True)
+    slower = load_scenario(None, IDEAL + ["job.approach_speed=0.5e-3"])  # the same program, another setup
+    with pytest.raises(ValueError, match="scenario_hash"):
+        run_program(prog, slower, part, resume=True)
     res = run_program(prog, sc, part, resume=True)
     assert res.ok, res.fault
     rows = list(csv.DictReader((part / "points.csv").open()))

@@ -12,7 +12,7 @@ from zaber.serial import BinaryDevice, BinarySerial
 
 from hw_interface.zaber.driver import ZaberChain, ZaberChainConfig
 from hw_interface.zaber.emulator import T_LSR300A_DEVICE_ID, ZaberEmulator
-from hw_interface.zaber.protocol import DeviceTimeout, ZaberConnectionError, ZaberDeviceError, ZaberError, ZaberUnits
+from hw_interface.zaber.protocol import DeviceTimeout, ZaberCommand, ZaberConnectionError, ZaberDeviceError, ZaberError, ZaberUnits
 
 U = ZaberUnits()
 MICROSTEP = U.microstep_m
@@ -280,3 +280,20 @@ def test_lost_stop_reply_is_recovered_by_sending_stop_again():
             assert final == pytest.approx(emu.positions_m()[0], abs=MICROSTEP)
         emu.clear_faults()
         assert chain.latest().stages[0].retries > 0
+
+
+def test_a_reader_held_by_a_loaded_host_does_not_declare_the_device_dead():
+    """The host stalls (a loaded machine; an in-process emulator stalls with it): when the driver's
+    reader runs again first, before the device's reply could be written, the time it was held must not
+    count against the device. Here the reader and the emulator are both held 0.5 s (2.5 reply timeouts)
+    after a status query; before, the query failed with DeviceTimeout (the real-time tests' 'stage
+    stalled or stopped answering' at load), now it gets its reply."""
+    with ZaberEmulator(time_scale=200.0) as emu, _chain(emu.url, poll_period_s=None) as chain:
+        chain.home()
+        with emu._lock:  # the emulator reads the query, then waits here to process it
+            req = chain._send(1, ZaberCommand.RETURN_STATUS)
+            with chain._lock:  # the reader, too, is held
+                time.sleep(0.5)
+            time.sleep(0.05)  # the reader runs again first, the emulator still held
+        assert req.wait(2.0).data == 0
+        assert chain.latest().stages[0].fault is None

@@ -296,6 +296,7 @@ class ZaberChain(SerialDevice):
         self._unmatched = 0
         self._retry_count = 0
         self._retry_wanted: set[ZaberRequest] = set()  # to send again once the framer resyncs
+        self._last_handle = math.inf  # monotonic time of the reader thread's last pass [s]
         # Retried requests already answered: the other copy's reply may still come.
         self._duplicates: collections.deque[ZaberRequest] = collections.deque(maxlen=32)
         self._last_bytes: bytes | None = None
@@ -766,6 +767,14 @@ class ZaberChain(SerialDevice):
 
     def _handle(self, data: bytes, now: float) -> None:
         with self._lock:
+            # Time this reader thread was held (a loaded host; in-process emulators are held with it)
+            # does not count against the devices: their deadlines move on by it. A pass normally
+            # follows the last within one read timeout.
+            held = now - self._last_handle - 2 * self.config.read_timeout_s
+            self._last_handle = now
+            if held > 0:
+                for r in self._pending:
+                    r.deadline += held
             if data:
                 self._last_bytes = bytes(data[-12:])
                 items = self._framer.feed(data, now)

@@ -254,3 +254,33 @@ def test_baud_rate_is_configuration():
         with LaserSensor(emu.urls[0], LaserConfig(baudrate=38400)) as sensor:
             sensor.open(2.0)
             assert sensor._serial.baudrate == 38400
+
+
+def test_a_reader_held_by_a_loaded_host_is_not_a_stale_sensor():
+    """The reader thread held 1.5 x the stale limit while the sensor keeps streaming into the port: that
+    is no silence of the sensor (before: flagged stale, the real-time tests' 'laser a out of range' at
+    load); held past twice the limit the data is too old and it is stale again."""
+    with OptoNcdtEmulator(channels=1) as emu, LaserSensor(emu.urls[0]) as sensor:
+        sensor.open(2.0)
+        limit = sensor.config.stale_after_s
+        read = sensor._read
+        hold = {"s": 0.0}
+
+        def held_read(ser):
+            s, hold["s"] = hold["s"], 0.0
+            time.sleep(s)
+            return read(ser)
+
+        sensor._read = held_read
+        time.sleep(0.05)
+        hold["s"] = 1.5 * limit
+        time.sleep(0.05)  # the reader is now inside its held read
+        t_end = time.monotonic() + 1.5 * limit - 0.1
+        while time.monotonic() < t_end:
+            assert not sensor.latest().stale, sensor.latest().fault
+            time.sleep(0.02)
+        time.sleep(0.3)
+        assert not sensor.latest().stale
+        hold["s"] = 2.5 * limit
+        time.sleep(2.2 * limit)
+        assert sensor.latest().stale

@@ -86,6 +86,7 @@ class LaserSensor(SerialDevice):
         self._errors = 0
         self._last_byte_time = math.nan
         self._open_time = math.nan
+        self._last_pass = math.nan  # monotonic time of the reader thread's last read (with or without bytes)
         self._last_bytes = b""
         self._hist_v = collections.deque(maxlen=self.config.history)
         self._hist_t = collections.deque(maxlen=self.config.history)
@@ -116,6 +117,7 @@ class LaserSensor(SerialDevice):
             self._fault = self._error(f"laser channel {self.channel}: read from {self.url} failed: {exc}")
 
     def _handle(self, data: bytes, now: float) -> None:
+        self._last_pass = now
         if not data:
             return
         chunk = self._decoder.feed(data)
@@ -144,7 +146,12 @@ class LaserSensor(SerialDevice):
             d = self._digital
             ref = self._last_byte_time if not math.isnan(self._last_byte_time) else self._open_time
             age = now - ref if not math.isnan(ref) else math.inf
-            stale = not self.is_open or age > self.config.stale_after_s
+            # Stale: silence the reader heard while listening; a reader held by a loaded host (its bytes
+            # wait in the port) is not the sensor's silence, unless held for twice the limit.
+            listened = self._last_pass if not math.isnan(self._last_pass) else now
+            heard = max(listened, ref) - ref if not math.isnan(ref) else math.inf
+            stale = (not self.is_open or heard > self.config.stale_after_s
+                     or now - listened > 2 * self.config.stale_after_s)
             fault = self._fault
             if stale:
                 last = self._last_bytes.hex(" ") if self._last_bytes else "nothing"

@@ -90,6 +90,25 @@ def add_device_args(p) -> None:
     p.add_argument("--probe", metavar="URL", default=None, help="TP8 probe-interface relay line (modem lines)")
 
 
+def add_link_args(p) -> None:
+    """``--reply-timeout`` and ``--retries`` of the Zaber link (scenario ``devices.motors``)."""
+    p.add_argument("--reply-timeout", type=float_arg(0.0, 60.0, lo_open=True, unit="s"), default=None, metavar="S",
+                   help="Zaber reply timeout per attempt [s] (default: the scenario's devices.motors.reply_timeout, "
+                   "0.2 s; raise it for a networked or slow link)")
+    p.add_argument("--retries", type=int_arg(0, 20), default=None, metavar="N",
+                   help="Zaber resends of a query or idempotent command after corrupt or lost bytes (default: the "
+                   "scenario's devices.motors.retries, 2)")
+
+
+def link_args_into(scenario, args):
+    """The scenario with ``--reply-timeout`` / ``--retries`` (when given) in ``devices.motors``."""
+    if getattr(args, "reply_timeout", None) is not None:
+        scenario.devices.motors.reply_timeout = float(args.reply_timeout)
+    if getattr(args, "retries", None) is not None:
+        scenario.devices.motors.retries = int(args.retries)
+    return scenario
+
+
 def scenario_from_args(args):
     from diagrams.scenario import load_scenario
 

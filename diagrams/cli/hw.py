@@ -28,8 +28,8 @@ import time
 
 import numpy as np
 
-from diagrams.cli.common import (LEGS, UserError, add_device_args, add_scenario_args, scenario_from_args,
-                                  float_arg, int_arg, timeout_arg)
+from diagrams.cli.common import (LEGS, UserError, add_device_args, add_link_args, add_scenario_args,
+                                  float_arg, int_arg, link_args_into, scenario_from_args, timeout_arg)
 
 
 def register(sub) -> None:
@@ -68,25 +68,6 @@ def register(sub) -> None:
     a.add_argument("--samples", type=int_arg(1, 10**6), default=75, help="samples to average at 750 Hz (default 75 = 0.1 s)")
     a.set_defaults(hw_action=_hw_read)
     p.set_defaults(func=run_hw)
-
-
-def add_link_args(p) -> None:
-    """``--reply-timeout`` and ``--retries`` of the Zaber link (scenario ``devices.motors``)."""
-    p.add_argument("--reply-timeout", type=float_arg(0.0, 60.0, lo_open=True, unit="s"), default=None, metavar="S",
-                   help="Zaber reply timeout per attempt [s] (default: the scenario's devices.motors.reply_timeout, "
-                   "0.2 s; raise it for a networked or slow link)")
-    p.add_argument("--retries", type=int_arg(0, 20), default=None, metavar="N",
-                   help="Zaber resends of a query or idempotent command after corrupt or lost bytes (default: the "
-                   "scenario's devices.motors.retries, 2)")
-
-
-def link_args_into(scenario, args):
-    """The scenario with ``--reply-timeout`` / ``--retries`` (when given) in ``devices.motors``."""
-    if getattr(args, "reply_timeout", None) is not None:
-        scenario.devices.motors.reply_timeout = float(args.reply_timeout)
-    if getattr(args, "retries", None) is not None:
-        scenario.devices.motors.retries = int(args.retries)
-    return scenario
 
 
 class _Devices:

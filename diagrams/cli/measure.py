@@ -13,7 +13,7 @@ from __future__ import annotations
 import sys
 import time
 
-from diagrams.cli.hw import add_link_args, link_args_into
+from diagrams.cli.common import add_link_args, link_args_into
 from diagrams.cli.common import (TermAsInterrupt, UserError, add_device_args, add_scenario_args, timeout_arg,
                                  scenario_from_args, urls_from_args)
 
